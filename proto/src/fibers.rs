@@ -1,0 +1,1 @@
+//! OpenDiHu fiber `.bin` files (reference §1). (API skeleton: the implementation is being written.)

@@ -1,0 +1,20 @@
+//! myomesh-proto: the types that cross a process boundary and the file formats myomesh reads
+//! and writes.
+//!
+//! * [`stl`] — STL surfaces (ASCII and binary), read with typed errors that say where a file
+//!   is broken (byte offset or line).
+//! * [`fibers`] — the OpenDiHu fiber `.bin` format (72-byte header, both header variants),
+//!   a reader and a streaming writer that only makes a file visible once it is complete.
+//! * [`vtk`] — VTK XML writers for ParaView (structured grids, later polylines).
+//! * [`spec`] — the job spec: what a user asks for, with validation of every field.
+//! * [`quality`] — the quality report written as `quality.json`.
+//!
+//! This is the only crate of the workspace that serializes (serde); the pipeline in
+//! `myomesh-worker` fills these types and never formats bytes itself.
+
+pub mod stl;
+pub mod fibers;
+pub mod vtk;
+pub mod spec;
+pub mod quality;
+pub mod atomic;

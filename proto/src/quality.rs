@@ -1,0 +1,87 @@
+//! The quality report of a 3D mesh, written as `quality.json`.
+//!
+//! The definitions of the numbers are those of the seed [1.4.8] and of the original's
+//! evaluation script (reference §3.11b); the worker's `quality` module computes them and
+//! documents each formula.
+
+use serde::{Deserialize, Serialize};
+
+/// Quality of a structured hexahedral mesh built from horizontal slices.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct MeshQuality {
+    /// Seed 1.4.8: per slice, the quad edge lengths normalised to mean 1; their (population)
+    /// standard deviation; averaged over the slices.
+    pub rel_length_std: f64,
+    /// Reference §3.11b "variance element lengths": per slice var(E)/mean(E)² of the
+    /// script's edge list, averaged over slices.
+    pub length_variance: f64,
+    /// Reference §3.11b "variance of element angles" [rad²]: variance of all angles between
+    /// neighbour pairs (+x,+y), (+y,−x), (−x,−y), (−y,+x) at every node, pooled over slices.
+    pub angle_variance: f64,
+    /// Mean of those angles, in degrees (90 for a perfect grid).
+    pub mean_angle_deg: f64,
+    /// Smallest scaled Jacobian over all corners of all hexahedra (1 for a cube, ≤ 0 inverted).
+    pub min_scaled_jacobian: f64,
+    /// Mean over hexahedra of each one's smallest corner scaled Jacobian.
+    pub mean_scaled_jacobian: f64,
+    /// Hexahedra with a corner scaled Jacobian ≤ 0.
+    pub inverted_elements: usize,
+    /// Slice quadrilaterals with a corner of non-positive orientation (not strictly convex).
+    pub inverted_quads: usize,
+    /// Largest ratio of longest to shortest edge of a hexahedron.
+    pub max_aspect_ratio: f64,
+    /// Mean of that ratio.
+    pub mean_aspect_ratio: f64,
+    /// Counts of hexahedra by smallest corner scaled Jacobian: bins of width 0.1 from
+    /// (−∞, −0.9] … (0.9, 1.0]; 20 bins, bin k covers (−1 + 0.1k, −0.9 + 0.1k].
+    pub scaled_jacobian_histogram: Vec<usize>,
+    /// Per slice: index, z and its relative edge-length standard deviation.
+    pub slices: Vec<SliceQuality>,
+}
+
+/// Quality figures of one slice.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct SliceQuality {
+    pub index: usize,
+    pub z: f64,
+    pub rel_length_std: f64,
+    pub inverted_quads: usize,
+}
+
+/// Everything `quality.json` holds for a `mesh3d` run.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct MeshReport {
+    /// The headline numbers of [`MeshQuality`] are flattened to the top level so that scripts
+    /// find `rel_length_std`, `min_scaled_jacobian`, … directly.
+    #[serde(flatten)]
+    pub quality: MeshQuality,
+    /// Wall time of the whole run (surface read to files written), seconds.
+    pub seconds: f64,
+    /// Wall time per stage, seconds, in pipeline order.
+    pub stage_seconds: Vec<(String, f64)>,
+    /// Nodes per direction (x, y, z).
+    pub nodes: [usize; 3],
+    /// Linear hexahedra per direction.
+    pub elements: [usize; 3],
+    /// Grid nodes moved by the untangling step (0 without `improve`).
+    pub untangled_nodes: usize,
+    /// Smoothing moves rejected because they would have made a quad non-convex.
+    pub rejected_smoothing_moves: usize,
+    /// Grid points whose parameter position lay in no triangle image and were projected to
+    /// the nearest one.
+    pub projected_grid_points: usize,
+    /// Free-form notes: what was repaired, dropped or clamped.
+    pub warnings: Vec<String>,
+}
+
+impl MeshReport {
+    /// The report as pretty JSON.
+    pub fn to_json(&self) -> String {
+        serde_json::to_string_pretty(self).expect("a report always serializes")
+    }
+
+    /// Parses a report (for tests and tools that read results back).
+    pub fn from_json(text: &str) -> Result<MeshReport, serde_json::Error> {
+        serde_json::from_str(text)
+    }
+}

@@ -1,0 +1,443 @@
+//! The job spec: what a user asks myomesh to build, as JSON.
+//!
+//! A spec is plain data. [`JobSpec::validate`] checks every field and reports each problem
+//! with the field's path, the value and the allowed range, so that a client, the server and
+//! the worker reject the same specs with the same words.
+//!
+//! ```json
+//! { "surface": "muscle.stl",
+//!   "mesh": { "z_range": [40, 260], "slices": 43, "points_per_ring": 40, "grid": 11,
+//!             "triangulation": "fan", "domain": "circle2", "improve": false } }
+//! ```
+
+use serde::{Deserialize, Serialize};
+use std::fmt;
+
+/// Slice triangulation method [seed 1.4.2].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Triangulation {
+    /// Delaunay triangulation of the boundary points alone (their convex hull): no interior
+    /// points; fails visibly on concave slices, as the seed shows.
+    Hull,
+    /// Constrained Delaunay triangulation with refinement (minimum angle 20°, maximum area
+    /// from the bounding box); all boundary points are kept.
+    Cdt,
+    /// One centre point and a fan of triangles to the boundary points ("pie chart").
+    Fan,
+}
+
+/// Parameter domain and its quadrangulation scheme [seed 1.4.4, Fig. 1.14].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Domain {
+    /// Unit square, equidistant grid.
+    Square1,
+    /// Unit square, grid pre-distorted towards the corners (tangent law).
+    Square2,
+    /// Unit circle, polar grid (radius × angle; the centre row collapses).
+    Circle1,
+    /// Unit circle, square-to-circle morph: the grid's layers go from squares at the centre
+    /// to the circle at the border.
+    Circle2,
+}
+
+impl Triangulation {
+    /// All methods, in the seed's order.
+    pub const ALL: [Triangulation; 3] = [Triangulation::Hull, Triangulation::Cdt, Triangulation::Fan];
+    /// The name used in specs and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Triangulation::Hull => "hull",
+            Triangulation::Cdt => "cdt",
+            Triangulation::Fan => "fan",
+        }
+    }
+}
+
+impl Domain {
+    /// All schemes, in the seed's order (Fig. 1.14 a–d).
+    pub const ALL: [Domain; 4] = [Domain::Square1, Domain::Square2, Domain::Circle1, Domain::Circle2];
+    /// The name used in specs and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Domain::Square1 => "square1",
+            Domain::Square2 => "square2",
+            Domain::Circle1 => "circle1",
+            Domain::Circle2 => "circle2",
+        }
+    }
+    /// Whether the parameter domain is the unit circle (else the unit square).
+    pub fn is_circle(self) -> bool {
+        matches!(self, Domain::Circle1 | Domain::Circle2)
+    }
+}
+
+impl fmt::Display for Triangulation {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl fmt::Display for Domain {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Triangulation {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Triangulation::ALL
+            .into_iter()
+            .find(|t| t.name() == s)
+            .ok_or_else(|| format!("unknown triangulation {s:?}: use hull, cdt or fan"))
+    }
+}
+
+impl std::str::FromStr for Domain {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Domain::ALL
+            .into_iter()
+            .find(|d| d.name() == s)
+            .ok_or_else(|| format!("unknown domain {s:?}: use square1, square2, circle1 or circle2"))
+    }
+}
+
+/// What to do when a slice plane cuts the surface in more than one closed loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum MultipleLoops {
+    /// Stop with an error naming the slice and its z (the default: a muscle that splits into
+    /// two heads cannot be meshed as one structured tube).
+    #[default]
+    Error,
+    /// Keep the loop with the largest enclosed area and report the others as dropped.
+    Largest,
+}
+
+/// Surface preparation applied before meshing: units and placement.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SurfaceSpec {
+    /// Uniform scale factor applied to every coordinate (e.g. 0.1 for mm → cm).
+    pub scale: f64,
+    /// Translation added after scaling, in output units.
+    pub translate: [f64; 3],
+    /// Drop zero-area triangles instead of rejecting the file.
+    pub drop_degenerate: bool,
+}
+
+impl Default for SurfaceSpec {
+    fn default() -> Self {
+        SurfaceSpec { scale: 1.0, translate: [0.0; 3], drop_degenerate: false }
+    }
+}
+
+/// The serial structured mesher (Alg. 1) and its options.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MeshSpec {
+    /// Bottom and top of the meshed part of the muscle, in surface units (after scaling and
+    /// translation). The first and last slice lie exactly on these planes.
+    pub z_range: [f64; 2],
+    /// Number of slices (node layers in z), ≥ 2; odd gives an even element count, which a
+    /// quadratic mesh needs.
+    pub slices: usize,
+    /// Equidistant boundary points per ring; 4·(grid − 1) makes every boundary grid node a
+    /// boundary point.
+    pub points_per_ring: usize,
+    /// Grid nodes per direction in each slice (grid × grid nodes).
+    pub grid: usize,
+    /// Slice triangulation method.
+    pub triangulation: Triangulation,
+    /// Parameter domain and quadrangulation scheme.
+    pub domain: Domain,
+    /// Untangle and smooth every slice's grid [seed 1.5.2].
+    pub improve: bool,
+    /// x coordinate of the plane that fixes the first ring's start point [seed 1.4.1]; `None`
+    /// uses the first ring's centroid.
+    pub start_x: Option<f64>,
+    /// What to do with slices that cut the surface in more than one loop.
+    pub multiple_loops: MultipleLoops,
+    /// Seed of the random deflections of the untangling step.
+    pub seed: u64,
+}
+
+impl Default for MeshSpec {
+    fn default() -> Self {
+        MeshSpec {
+            z_range: [40.0, 260.0],
+            slices: 43,
+            points_per_ring: 40,
+            grid: 11,
+            triangulation: Triangulation::Fan,
+            domain: Domain::Circle2,
+            improve: false,
+            start_x: None,
+            multiple_loops: MultipleLoops::Error,
+            seed: 0,
+        }
+    }
+}
+
+/// Output options.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct OutputSpec {
+    /// Unix time written into the `.bin` headers; `None` uses `SOURCE_DATE_EPOCH` if set,
+    /// else the current time. Set it for byte-identical reruns.
+    pub timestamp: Option<i64>,
+    /// Write the mesh as VTK structured grid (`mesh.vts`).
+    pub vtk: bool,
+}
+
+impl Default for OutputSpec {
+    fn default() -> Self {
+        OutputSpec { timestamp: None, vtk: true }
+    }
+}
+
+/// A whole job as submitted: where the surface comes from and what to build from it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JobSpec {
+    /// The surface: a path to an STL file for local runs (relative to the spec file), or an
+    /// uploaded surface's id on the service.
+    pub surface: String,
+    #[serde(default)]
+    pub surface_options: SurfaceSpec,
+    #[serde(default)]
+    pub mesh: MeshSpec,
+    #[serde(default)]
+    pub output: OutputSpec,
+}
+
+/// One problem found in a spec: which field, what it holds, what is allowed.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct FieldError {
+    /// Dotted path of the field, e.g. `mesh.grid`.
+    pub field: String,
+    /// The offending value as written.
+    pub value: String,
+    /// What would be accepted.
+    pub allowed: String,
+}
+
+impl fmt::Display for FieldError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{} = {}: {}", self.field, self.value, self.allowed)
+    }
+}
+
+/// All problems of a spec at once, so a user fixes them in one round.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error, Serialize, Deserialize)]
+pub struct SpecError {
+    pub errors: Vec<FieldError>,
+}
+
+impl fmt::Display for SpecError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "invalid job spec:")?;
+        for e in &self.errors {
+            write!(f, "\n  {e}")?;
+        }
+        Ok(())
+    }
+}
+
+/// Bounds of the numeric fields. They keep a job within what one machine can mesh and what
+/// the algorithms are defined for.
+pub mod limits {
+    /// Slices: at least the two end planes; at most one per 0.01 mm of a 10 m muscle.
+    pub const SLICES: (usize, usize) = (2, 100_000);
+    /// Boundary points: fewer than 8 cannot describe a cross-section.
+    pub const POINTS_PER_RING: (usize, usize) = (8, 100_000);
+    /// Grid nodes per direction: 3 is the smallest grid with an interior node.
+    pub const GRID: (usize, usize) = (3, 2_001);
+    /// Largest absolute coordinate / scale accepted.
+    pub const COORDINATE: f64 = 1e9;
+}
+
+struct Checker {
+    errors: Vec<FieldError>,
+}
+
+impl Checker {
+    fn fail(&mut self, field: &str, value: impl fmt::Display, allowed: impl Into<String>) {
+        self.errors.push(FieldError {
+            field: field.to_string(),
+            value: value.to_string(),
+            allowed: allowed.into(),
+        });
+    }
+
+    fn range(&mut self, field: &str, value: usize, (lo, hi): (usize, usize)) {
+        if value < lo || value > hi {
+            self.fail(field, value, format!("an integer in [{lo}, {hi}]"));
+        }
+    }
+
+    fn finite(&mut self, field: &str, value: f64) -> bool {
+        if !value.is_finite() || value.abs() > limits::COORDINATE {
+            self.fail(field, value, format!("a finite number with magnitude ≤ {:e}", limits::COORDINATE));
+            return false;
+        }
+        true
+    }
+}
+
+impl SurfaceSpec {
+    fn check(&self, c: &mut Checker) {
+        if c.finite("surface_options.scale", self.scale) && self.scale <= 0.0 {
+            c.fail("surface_options.scale", self.scale, "a positive factor (e.g. 0.1 for mm → cm)");
+        }
+        for (i, t) in self.translate.iter().enumerate() {
+            c.finite(&format!("surface_options.translate[{i}]"), *t);
+        }
+    }
+}
+
+impl MeshSpec {
+    /// Checks every field; see [`JobSpec::validate`].
+    pub fn validate(&self) -> Result<(), SpecError> {
+        let mut c = Checker { errors: Vec::new() };
+        self.check(&mut c);
+        if c.errors.is_empty() { Ok(()) } else { Err(SpecError { errors: c.errors }) }
+    }
+
+    fn check(&self, c: &mut Checker) {
+        let [lo, hi] = self.z_range;
+        let ok = c.finite("mesh.z_range[0]", lo) & c.finite("mesh.z_range[1]", hi);
+        if ok && lo >= hi {
+            c.fail("mesh.z_range", format!("[{lo}, {hi}]"), "bottom < top");
+        }
+        c.range("mesh.slices", self.slices, limits::SLICES);
+        c.range("mesh.points_per_ring", self.points_per_ring, limits::POINTS_PER_RING);
+        c.range("mesh.grid", self.grid, limits::GRID);
+        if let Some(x) = self.start_x {
+            c.finite("mesh.start_x", x);
+        }
+        if self.points_per_ring >= limits::POINTS_PER_RING.0
+            && self.grid >= limits::GRID.0
+            && self.points_per_ring < 4 * (self.grid - 1)
+            && matches!(self.domain, Domain::Square1 | Domain::Square2 | Domain::Circle2)
+        {
+            c.fail(
+                "mesh.points_per_ring",
+                self.points_per_ring,
+                format!(
+                    "at least 4·(grid − 1) = {} boundary points for a {}×{} grid, so that every \
+                     boundary grid node has its own boundary point",
+                    4 * (self.grid - 1),
+                    self.grid,
+                    self.grid
+                ),
+            );
+        }
+    }
+}
+
+impl JobSpec {
+    /// A spec for `surface` with every other field at its default.
+    pub fn new(surface: impl Into<String>) -> JobSpec {
+        JobSpec {
+            surface: surface.into(),
+            surface_options: SurfaceSpec::default(),
+            mesh: MeshSpec::default(),
+            output: OutputSpec::default(),
+        }
+    }
+
+    /// Parses a spec from JSON; unknown fields are rejected so that typos do not pass silently.
+    pub fn from_json(text: &str) -> Result<JobSpec, serde_json::Error> {
+        serde_json::from_str(text)
+    }
+
+    /// The spec as pretty JSON (all defaults written out: the resolved spec).
+    pub fn to_json(&self) -> String {
+        serde_json::to_string_pretty(self).expect("a spec always serializes")
+    }
+
+    /// Checks every field and returns all problems at once.
+    pub fn validate(&self) -> Result<(), SpecError> {
+        let mut c = Checker { errors: Vec::new() };
+        if self.surface.trim().is_empty() {
+            c.fail("surface", "\"\"", "a path to an STL file or an uploaded surface id");
+        }
+        self.surface_options.check(&mut c);
+        self.mesh.check(&mut c);
+        if let Some(t) = self.output.timestamp {
+            if !(0..=i64::from(i32::MAX)).contains(&t) {
+                c.fail("output.timestamp", t, format!("Unix seconds in [0, {}]", i32::MAX));
+            }
+        }
+        if c.errors.is_empty() { Ok(()) } else { Err(SpecError { errors: c.errors }) }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_spec_is_valid_and_round_trips() {
+        let spec = JobSpec::new("muscle.stl");
+        spec.validate().unwrap();
+        let back = JobSpec::from_json(&spec.to_json()).unwrap();
+        assert_eq!(back, spec);
+    }
+
+    #[test]
+    fn minimal_json_takes_defaults() {
+        let spec = JobSpec::from_json(r#"{"surface": "a.stl", "mesh": {"grid": 7, "points_per_ring": 24}}"#)
+            .unwrap();
+        assert_eq!(spec.mesh.grid, 7);
+        assert_eq!(spec.mesh.slices, 43);
+        spec.validate().unwrap();
+    }
+
+    #[test]
+    fn unknown_fields_are_rejected() {
+        let err = JobSpec::from_json(r#"{"surface": "a.stl", "mesh": {"gird": 7}}"#).unwrap_err();
+        assert!(err.to_string().contains("gird"), "{err}");
+    }
+
+    #[test]
+    fn every_bad_field_is_named() {
+        let mut spec = JobSpec::new("a.stl");
+        spec.mesh.grid = 2;
+        spec.mesh.points_per_ring = 3;
+        spec.mesh.z_range = [10.0, f64::NAN];
+        spec.surface_options.scale = -1.0;
+        let err = spec.validate().unwrap_err();
+        let fields: Vec<&str> = err.errors.iter().map(|e| e.field.as_str()).collect();
+        assert_eq!(
+            fields,
+            ["surface_options.scale", "mesh.z_range[1]", "mesh.points_per_ring", "mesh.grid"]
+        );
+        assert!(err.to_string().contains("mesh.grid = 2: an integer in [3, 2001]"), "{err}");
+    }
+
+    #[test]
+    fn too_few_boundary_points_for_the_grid() {
+        let mut spec = JobSpec::new("a.stl");
+        spec.mesh.grid = 21;
+        spec.mesh.points_per_ring = 40;
+        let err = spec.validate().unwrap_err();
+        assert_eq!(err.errors[0].field, "mesh.points_per_ring");
+        assert!(err.errors[0].allowed.contains("80"));
+    }
+
+    #[test]
+    fn enum_names_parse() {
+        for t in Triangulation::ALL {
+            assert_eq!(t.name().parse::<Triangulation>().unwrap(), t);
+        }
+        for d in Domain::ALL {
+            assert_eq!(d.name().parse::<Domain>().unwrap(), d);
+        }
+        assert!("square3".parse::<Domain>().unwrap_err().contains("circle2"));
+    }
+}

@@ -1,0 +1,1 @@
+//! VTK XML writers for ParaView. (API skeleton: the implementation is being written.)

@@ -1,0 +1,1 @@
+//! Stage `harmonic` (skeleton: being implemented).

@@ -1,0 +1,1 @@
+//! Stage `improve` (skeleton: being implemented).

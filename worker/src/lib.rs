@@ -1,0 +1,30 @@
+//! myomesh-worker: the meshing pipeline as pure stages, in data-flow order.
+//!
+//! Every stage is a function from its input type and a `Params` struct to its output type:
+//!
+//! ```text
+//! StlMesh ─surface─▶ Surface ─rings─▶ Vec<Ring> ─boundary─▶ Vec<BoundaryRing>
+//!   ─triangulate─▶ SliceTriangulation ─harmonic─▶ HarmonicMap ─quadrangulate─▶ QuadGrid
+//!   ─improve─▶ QuadGrid ─stack─▶ HexMesh ─quality─▶ MeshQuality ─output─▶ files
+//! ```
+//!
+//! Stages do no network IO and never print; progress goes through [`progress::Progress`].
+//! [`pipeline`] chains the stages for one job; [`synth`] generates synthetic muscle surfaces
+//! for tests, benchmarks and the demo.
+
+pub mod geom;
+pub mod progress;
+pub mod linalg;
+pub mod surface;
+pub mod rings;
+pub mod boundary;
+pub mod triangulate;
+pub mod harmonic;
+pub mod quadrangulate;
+pub mod improve;
+pub mod stack;
+pub mod quality;
+pub mod output;
+pub mod pipeline;
+pub mod synth;
+pub mod study;

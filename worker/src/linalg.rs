@@ -1,0 +1,1 @@
+//! Stage `linalg` (skeleton: being implemented).

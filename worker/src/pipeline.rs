@@ -1,0 +1,1 @@
+//! Stage `pipeline` (skeleton: being implemented).

@@ -1,0 +1,40 @@
+//! Typed progress reports: stages say where they are, the binary decides how to show it.
+
+/// A pipeline stage, in data-flow order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stage {
+    Surface,
+    Rings,
+    Boundary,
+    Slices,
+    Stack,
+    Quality,
+    Output,
+}
+
+impl Stage {
+    pub fn name(self) -> &'static str {
+        match self {
+            Stage::Surface => "surface",
+            Stage::Rings => "rings",
+            Stage::Boundary => "boundary",
+            Stage::Slices => "slices",
+            Stage::Stack => "stack",
+            Stage::Quality => "quality",
+            Stage::Output => "output",
+        }
+    }
+}
+
+/// Receives progress: `done` of `total` units of `stage`.
+pub trait Progress {
+    fn report(&self, stage: Stage, done: usize, total: usize);
+}
+
+/// Discards all progress.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Silent;
+
+impl Progress for Silent {
+    fn report(&self, _stage: Stage, _done: usize, _total: usize) {}
+}

@@ -1,0 +1,1 @@
+//! Stage `quadrangulate` (skeleton: being implemented).

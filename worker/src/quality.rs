@@ -1,0 +1,1 @@
+//! Stage `quality` (skeleton: being implemented).

@@ -1,0 +1,1 @@
+//! Stage `rings` (skeleton: being implemented).

@@ -1,0 +1,1 @@
+//! Stage `stack` (skeleton: being implemented).

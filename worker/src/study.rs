@@ -1,0 +1,1 @@
+//! Stage `study` (skeleton: being implemented).

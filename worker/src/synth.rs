@@ -1,0 +1,1 @@
+//! Stage `synth` (skeleton: being implemented).
