@@ -31,3 +31,178 @@ impl BoundaryRing {
         p + (q - p) * a
     }
 }
+
+use crate::geom::Vector2;
+use crate::rings::Ring;
+
+/// Options of the boundary sampling.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct BoundaryParams {
+    /// Boundary points per ring, m [seed 1.4.1].
+    pub points_per_ring: usize,
+    /// The plane x = x̂ that fixes the first ring's start point; `None`: the first ring's
+    /// area centroid (the original uses its centroid too; the seed tunes x̂ by eye).
+    pub start_x: Option<f64>,
+}
+
+/// Why boundary points could not be placed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum BoundaryError {
+    #[error(
+        "slice {index} at z = {z}: the start plane x = {x} does not cut the ring \
+         (x ∈ [{min}, {max}]); choose start_x inside that range"
+    )]
+    StartPlaneMisses { index: usize, z: f64, x: f64, min: f64, max: f64 },
+    #[error("need at least 3 boundary points per ring, got {0}")]
+    TooFewPoints(usize),
+}
+
+/// Places `points_per_ring` equidistant points on every ring [seed 1.4.1].
+///
+/// Start points: on the first (bottom) ring, the lower-y intersection of the ring with the
+/// plane x = x̂ (the seed's second condition); on every further ring, the point of the ring
+/// closest to the previous ring's start point — a plumb foot on one of its edges or a vertex
+/// (the first condition). From the start point, points follow counter-clockwise at arc-length
+/// spacing L/m, L the ring's length.
+pub fn sample(rings: &[Ring], params: &BoundaryParams) -> Result<Vec<BoundaryRing>, BoundaryError> {
+    let m = params.points_per_ring;
+    if m < 3 {
+        return Err(BoundaryError::TooFewPoints(m));
+    }
+    let mut out: Vec<BoundaryRing> = Vec::with_capacity(rings.len());
+    for ring in rings {
+        let start = match out.last() {
+            None => first_start(ring, params.start_x)?,
+            Some(prev) => closest_point(&ring.points, prev.points[0]),
+        };
+        out.push(BoundaryRing { index: ring.index, z: ring.z, points: equidistant(&ring.points, start, m) });
+    }
+    Ok(out)
+}
+
+/// Position on a closed polygon: edge `edge` (from vertex edge to edge+1), parameter `s` ∈ [0,1].
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct OnRing {
+    edge: usize,
+    s: f64,
+}
+
+fn first_start(ring: &Ring, start_x: Option<f64>) -> Result<OnRing, BoundaryError> {
+    let pts = &ring.points;
+    let x = start_x.unwrap_or_else(|| crate::geom::polygon_centroid(pts).x);
+    let n = pts.len();
+    let mut best: Option<(f64, OnRing)> = None;
+    for e in 0..n {
+        let (p, q) = (pts[e], pts[(e + 1) % n]);
+        // Half-open in x so a vertex on the plane is counted by exactly one of its edges.
+        if (p.x <= x) == (q.x <= x) {
+            continue;
+        }
+        let s = (x - p.x) / (q.x - p.x);
+        let y = p.y + s * (q.y - p.y);
+        if best.is_none_or(|(by, _)| y < by) {
+            best = Some((y, OnRing { edge: e, s }));
+        }
+    }
+    best.map(|b| b.1).ok_or_else(|| {
+        let (min, max) = pts.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.x), b.max(p.x)));
+        BoundaryError::StartPlaneMisses { index: ring.index, z: ring.z, x, min, max }
+    })
+}
+
+/// The point of the closed polygon nearest to `target`: the plumb foot p + t·u on the edge
+/// with t = (v·u)/|u|² clamped to the edge [seed 1.4.1].
+fn closest_point(pts: &[Point2], target: Point2) -> OnRing {
+    let n = pts.len();
+    let mut best = (f64::INFINITY, OnRing { edge: 0, s: 0.0 });
+    for e in 0..n {
+        let (p, q) = (pts[e], pts[(e + 1) % n]);
+        let u: Vector2 = q - p;
+        let len2 = u.norm_squared();
+        let s = if len2 > 0.0 { ((target - p).dot(&u) / len2).clamp(0.0, 1.0) } else { 0.0 };
+        let d = (p + u * s - target).norm_squared();
+        if d < best.0 {
+            best = (d, OnRing { edge: e, s });
+        }
+    }
+    best.1
+}
+
+/// `m` points at arc-length spacing L/m along the closed polygon, counter-clockwise from `start`.
+fn equidistant(pts: &[Point2], start: OnRing, m: usize) -> Vec<Point2> {
+    let n = pts.len();
+    let lengths: Vec<f64> = (0..n).map(|e| (pts[(e + 1) % n] - pts[e]).norm()).collect();
+    let total: f64 = lengths.iter().sum();
+    let h = total / m as f64;
+    let mut out = Vec::with_capacity(m);
+    let point = |e: usize, s: f64| pts[e] + (pts[(e + 1) % n] - pts[e]) * s;
+    out.push(point(start.edge, start.s));
+    // Walk edges from the start position; `left` = arc length still to go to the next sample.
+    let mut e = start.edge;
+    let mut pos = start.s * lengths[e]; // arc position within edge e
+    let mut left = h;
+    while out.len() < m {
+        let rest = lengths[e] - pos;
+        if left <= rest && lengths[e] > 0.0 {
+            pos += left;
+            out.push(point(e, pos / lengths[e]));
+            left = h;
+        } else {
+            left -= rest;
+            e = (e + 1) % n;
+            pos = 0.0;
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn circle(index: usize, z: f64, n: usize, r: f64, phase: f64) -> Ring {
+        let points = (0..n)
+            .map(|k| {
+                let a = phase + std::f64::consts::TAU * k as f64 / n as f64;
+                Point2::new(r * a.cos(), r * a.sin())
+            })
+            .collect();
+        Ring { index, z, points }
+    }
+
+    #[test]
+    fn points_are_equidistant_and_start_below_the_centre() {
+        let rings = vec![circle(0, 0.0, 400, 2.0, 0.1), circle(1, 1.0, 400, 2.0, 0.3)];
+        let b = sample(&rings, &BoundaryParams { points_per_ring: 16, start_x: None }).unwrap();
+        let p = &b[0].points;
+        assert_eq!(p.len(), 16);
+        // Start: x = 0 (centroid), lower y.
+        assert!(p[0].x.abs() < 1e-9 && p[0].y < -1.99, "{:?}", p[0]);
+        // Counter-clockwise: the second point has positive x.
+        assert!(p[1].x > 0.0);
+        let d: Vec<f64> = (0..16).map(|k| (p[(k + 1) % 16] - p[k]).norm()).collect();
+        let (lo, hi) = d.iter().fold((f64::INFINITY, 0.0f64), |(a, b), &x| (a.min(x), b.max(x)));
+        assert!(hi - lo < 1e-3, "{lo} {hi}");
+        // Second ring starts at the plumb foot of the first start point.
+        assert!((b[1].points[0] - p[0]).norm() < 1e-3);
+    }
+
+    #[test]
+    fn start_plane_outside_is_an_error() {
+        let rings = vec![circle(0, 5.0, 40, 1.0, 0.0)];
+        let e = sample(&rings, &BoundaryParams { points_per_ring: 8, start_x: Some(3.0) }).unwrap_err();
+        assert!(e.to_string().contains("x ∈ [-1"), "{e}");
+    }
+
+    #[test]
+    fn at_interpolates_and_wraps() {
+        let r = BoundaryRing {
+            index: 0,
+            z: 0.0,
+            points: vec![Point2::new(0., 0.), Point2::new(1., 0.), Point2::new(1., 1.), Point2::new(0., 1.)],
+        };
+        assert_eq!(r.at(0.5), Point2::new(0.5, 0.0));
+        assert_eq!(r.at(3.5), Point2::new(0.0, 0.5));
+        assert_eq!(r.at(4.0), Point2::new(0.0, 0.0));
+    }
+}

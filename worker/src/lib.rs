@@ -9,7 +9,7 @@
 //! ```
 //!
 //! Stages do no network IO and never print; progress goes through [`progress::Progress`].
-//! [`pipeline`] chains the stages for one job; [`synth`] generates synthetic muscle surfaces
+//! [`pipeline`] chains the stages; [`job`] runs a whole job spec from files to files; [`synth`] generates synthetic muscle surfaces
 //! for tests, benchmarks and the demo.
 
 pub mod geom;
@@ -24,7 +24,8 @@ pub mod quadrangulate;
 pub mod improve;
 pub mod stack;
 pub mod quality;
-pub mod output;
-pub mod pipeline;
+// pub mod output; (waiting for upstream stages)
+// pub mod pipeline; (waiting for upstream stages)
+// pub mod job; (waiting for upstream stages)
 pub mod synth;
-pub mod study;
+// pub mod study; (waiting for upstream stages)

@@ -1,1 +1,245 @@
-//! Stage `pipeline` (skeleton: being implemented).
+//! The serial mesher (Alg. 1) as one call: surface → rings → boundary points → per slice
+//! (triangulate → harmonic map → quadrangulate → improve) → stack → quality.
+//!
+//! Slices are independent after the boundary points are placed, so they are meshed on all
+//! available cores; results are collected in slice order, so the output does not depend on
+//! the thread count.
+
+use crate::boundary::{self, BoundaryParams, BoundaryRing};
+use crate::geom::Point2;
+use crate::harmonic::{self, HarmonicParams};
+use crate::improve::{self, ImproveParams};
+use crate::progress::{Progress, Stage};
+use crate::quadrangulate::{self, QuadParams};
+use crate::quality::{self, ElementQuality};
+use crate::rings::{self, RingParams};
+use crate::stack::{HexMesh, StackError};
+use crate::surface::Surface;
+use crate::triangulate::{self, TriangulateParams};
+use myomesh_proto::quality::MeshQuality;
+use myomesh_proto::spec::{Domain, MeshSpec, Triangulation};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Instant;
+
+/// Everything that tunes the mesher beyond the job spec; defaults as documented per stage.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct MeshParams {
+    pub triangulate: TriangulateParams,
+    pub harmonic: HarmonicParams,
+    pub quadrangulate: QuadParams,
+    pub improve: ImproveParams,
+}
+
+/// The mesher's result.
+#[derive(Debug, Clone)]
+pub struct MeshResult {
+    pub mesh: HexMesh,
+    pub quality: MeshQuality,
+    pub elements: ElementQuality,
+    /// The boundary points the slices were built on.
+    pub boundary: Vec<BoundaryRing>,
+    /// Wall time per stage, seconds.
+    pub stage_seconds: Vec<(String, f64)>,
+    /// Nodes moved by untangling, summed over slices.
+    pub untangle_moves: usize,
+    pub rejected_smoothing_moves: usize,
+    /// Grid points projected onto the nearest triangle image.
+    pub projected_grid_points: usize,
+    pub warnings: Vec<String>,
+}
+
+/// Why a mesh could not be built. Every variant names the slice (index and z) where it has one.
+#[derive(Debug, thiserror::Error)]
+pub enum MeshError {
+    #[error("{0}")]
+    Spec(#[from] myomesh_proto::spec::SpecError),
+    #[error(
+        "the z-range [{bottom}, {top}] is not inside the surface, which spans z ∈ [{min}, {max}]; \
+         choose a range inside it"
+    )]
+    ZRangeOutside { bottom: f64, top: f64, min: f64, max: f64 },
+    #[error(transparent)]
+    Slice(#[from] rings::SliceError),
+    #[error(transparent)]
+    Boundary(#[from] boundary::BoundaryError),
+    #[error("slice {index} at z = {z}: {source}")]
+    Triangulate { index: usize, z: f64, source: triangulate::TriangulateError },
+    #[error("slice {index} at z = {z}: {source}")]
+    Harmonic { index: usize, z: f64, source: harmonic::HarmonicError },
+    #[error("slice {index} at z = {z}: {source}")]
+    Quadrangulate { index: usize, z: f64, source: quadrangulate::QuadError },
+    #[error(transparent)]
+    Stack(#[from] StackError),
+}
+
+/// Runs Alg. 1 on a prepared surface.
+pub fn mesh3d(
+    surface: &Surface,
+    spec: &MeshSpec,
+    params: &MeshParams,
+    progress: &dyn Progress,
+) -> Result<MeshResult, MeshError> {
+    spec.validate()?;
+    let mut timer = StageTimer::new();
+    let [bottom, top] = spec.z_range;
+    let (zmin, zmax) = surface.z_range();
+    if bottom < zmin || top > zmax {
+        return Err(MeshError::ZRangeOutside { bottom, top, min: zmin, max: zmax });
+    }
+    let zs = rings::slice_heights(bottom, top, spec.slices);
+    progress.report(Stage::Rings, 0, zs.len());
+    let ring_params = RingParams { multiple_loops: spec.multiple_loops };
+    let sliced = rings::slice(surface, &zs, &ring_params)?;
+    let mut warnings = Vec::new();
+    for s in &sliced {
+        if !s.dropped_areas.is_empty() {
+            warnings.push(format!(
+                "slice {} at z = {}: kept the largest loop, dropped {} other(s) of area {:?}",
+                s.ring.index,
+                s.ring.z,
+                s.dropped_areas.len(),
+                s.dropped_areas
+            ));
+        }
+    }
+    let ring_list: Vec<_> = sliced.into_iter().map(|s| s.ring).collect();
+    progress.report(Stage::Rings, zs.len(), zs.len());
+    timer.lap("rings");
+
+    let bparams = BoundaryParams { points_per_ring: spec.points_per_ring, start_x: spec.start_x };
+    let boundary = boundary::sample(&ring_list, &bparams)?;
+    timer.lap("boundary");
+
+    let slice_params = SliceParams {
+        method: spec.triangulation,
+        domain: spec.domain,
+        n: spec.grid,
+        improve: spec.improve.then(|| ImproveParams { seed: spec.seed, ..params.improve.clone() }),
+        params,
+    };
+    let slices = mesh_slices(&boundary, &slice_params, progress)?;
+    timer.lap("slices");
+
+    let grids: Vec<Vec<Point2>> = slices.iter().map(|s| s.points.clone()).collect();
+    let mesh = HexMesh::from_slices(spec.grid, &grids, &zs)?;
+    timer.lap("stack");
+    progress.report(Stage::Quality, 0, 1);
+    let (quality, elements) = quality::evaluate(&mesh);
+    timer.lap("quality");
+    Ok(MeshResult {
+        mesh,
+        quality,
+        elements,
+        boundary,
+        stage_seconds: timer.laps,
+        untangle_moves: slices.iter().map(|s| s.untangle_moves).sum(),
+        rejected_smoothing_moves: slices.iter().map(|s| s.rejected).sum(),
+        projected_grid_points: slices.iter().map(|s| s.projected).sum(),
+        warnings,
+    })
+}
+
+/// Wall-clock laps of the pipeline's stages.
+#[derive(Debug)]
+pub struct StageTimer {
+    last: Instant,
+    pub laps: Vec<(String, f64)>,
+}
+
+impl StageTimer {
+    pub fn new() -> StageTimer {
+        StageTimer { last: Instant::now(), laps: Vec::new() }
+    }
+    /// Records the time since the previous lap under `name`.
+    pub fn lap(&mut self, name: &str) {
+        let now = Instant::now();
+        self.laps.push((name.to_string(), (now - self.last).as_secs_f64()));
+        self.last = now;
+    }
+}
+
+impl Default for StageTimer {
+    fn default() -> Self {
+        StageTimer::new()
+    }
+}
+
+struct SliceParams<'a> {
+    method: Triangulation,
+    domain: Domain,
+    n: usize,
+    improve: Option<ImproveParams>,
+    params: &'a MeshParams,
+}
+
+/// One meshed slice.
+#[derive(Debug, Clone)]
+struct SliceGrid {
+    points: Vec<Point2>,
+    untangle_moves: usize,
+    rejected: usize,
+    projected: usize,
+}
+
+/// Meshes every slice, in parallel over the available cores; results in slice order.
+fn mesh_slices(
+    rings: &[BoundaryRing],
+    p: &SliceParams,
+    progress: &dyn Progress,
+) -> Result<Vec<SliceGrid>, MeshError> {
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(rings.len()).max(1);
+    let next = AtomicUsize::new(0);
+    let done = AtomicUsize::new(0);
+    let mut results: Vec<Option<Result<SliceGrid, MeshError>>> = (0..rings.len()).map(|_| None).collect();
+    let total = rings.len();
+    std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..threads)
+            .map(|_| {
+                scope.spawn(|| {
+                    let mut mine = Vec::new();
+                    loop {
+                        let k = next.fetch_add(1, Ordering::Relaxed);
+                        if k >= total {
+                            break;
+                        }
+                        mine.push((k, mesh_slice(&rings[k], p)));
+                        done.fetch_add(1, Ordering::Relaxed);
+                    }
+                    mine
+                })
+            })
+            .collect();
+        // Progress is reported from the calling thread: `Progress` need not be `Sync`.
+        while handles.iter().any(|h| !h.is_finished()) {
+            progress.report(Stage::Slices, done.load(Ordering::Relaxed), total);
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+        for h in handles {
+            for (k, r) in h.join().expect("slice worker panicked") {
+                results[k] = Some(r);
+            }
+        }
+    });
+    progress.report(Stage::Slices, total, total);
+    results.into_iter().map(|r| r.expect("every slice was meshed")).collect()
+}
+
+fn mesh_slice(ring: &BoundaryRing, p: &SliceParams) -> Result<SliceGrid, MeshError> {
+    let (index, z) = (ring.index, ring.z);
+    let tri = triangulate::triangulate(ring, p.method, &p.params.triangulate)
+        .map_err(|source| MeshError::Triangulate { index, z, source })?;
+    let map = harmonic::solve(&tri, p.domain, &p.params.harmonic)
+        .map_err(|source| MeshError::Harmonic { index, z, source })?;
+    let (grid, info) = quadrangulate::quadrangulate(ring, &map, p.domain, p.n, &p.params.quadrangulate)
+        .map_err(|source| MeshError::Quadrangulate { index, z, source })?;
+    let mut points = grid.points;
+    let mut out = SliceGrid { points: Vec::new(), untangle_moves: 0, rejected: 0, projected: info.projected };
+    if let Some(ip) = &p.improve {
+        let ip = ImproveParams { seed: ip.seed.wrapping_add(index as u64), ..ip.clone() };
+        let r = improve::improve(&mut points, p.n, &ip);
+        out.untangle_moves = r.untangle_moves;
+        out.rejected = r.rejected_smoothing_moves;
+    }
+    out.points = points;
+    Ok(out)
+}
