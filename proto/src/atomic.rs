@@ -4,6 +4,7 @@
 use std::fs::{self, File};
 use std::io::{self, BufWriter, Write};
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
 
 /// A file being written. Call [`AtomicFile::commit`] to make it visible under its final name;
 /// dropping it without committing removes the temporary file.
@@ -23,7 +24,10 @@ impl AtomicFile {
             .ok_or_else(|| io::Error::new(io::ErrorKind::InvalidInput, "path has no file name"))?
             .to_string_lossy()
             .into_owned();
-        let temp = target.with_file_name(format!(".{name}.{}.tmp", std::process::id()));
+        // Process id and a per-process counter: concurrent writers never share a temp file.
+        static NEXT: AtomicU64 = AtomicU64::new(0);
+        let k = NEXT.fetch_add(1, Ordering::Relaxed);
+        let temp = target.with_file_name(format!(".{name}.{}-{k}.tmp", std::process::id()));
         let file = File::create(&temp)?;
         Ok(AtomicFile { target, temp, writer: Some(BufWriter::with_capacity(1 << 20, file)) })
     }

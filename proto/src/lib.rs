@@ -18,3 +18,5 @@ pub mod vtk;
 pub mod spec;
 pub mod quality;
 pub mod atomic;
+#[cfg(test)]
+mod test_support;

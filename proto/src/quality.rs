@@ -15,7 +15,7 @@ pub struct MeshQuality {
     /// Reference §3.11b "variance element lengths": per slice var(E)/mean(E)² of the
     /// script's edge list, averaged over slices.
     pub length_variance: f64,
-    /// Reference §3.11b "variance of element angles" [rad²]: variance of all angles between
+    /// Reference §3.11b "variance of element angles" (rad²): variance of all angles between
     /// neighbour pairs (+x,+y), (+y,−x), (−x,−y), (−y,+x) at every node, pooled over slices.
     pub angle_variance: f64,
     /// Mean of those angles, in degrees (90 for a perfect grid).

@@ -44,7 +44,8 @@ pub enum Domain {
 
 impl Triangulation {
     /// All methods, in the seed's order.
-    pub const ALL: [Triangulation; 3] = [Triangulation::Hull, Triangulation::Cdt, Triangulation::Fan];
+    pub const ALL: [Triangulation; 3] =
+        [Triangulation::Hull, Triangulation::Cdt, Triangulation::Fan];
     /// The name used in specs and on the command line.
     pub fn name(self) -> &'static str {
         match self {
@@ -57,7 +58,8 @@ impl Triangulation {
 
 impl Domain {
     /// All schemes, in the seed's order (Fig. 1.14 a–d).
-    pub const ALL: [Domain; 4] = [Domain::Square1, Domain::Square2, Domain::Circle1, Domain::Circle2];
+    pub const ALL: [Domain; 4] =
+        [Domain::Square1, Domain::Square2, Domain::Circle1, Domain::Circle2];
     /// The name used in specs and on the command line.
     pub fn name(self) -> &'static str {
         match self {
@@ -98,10 +100,9 @@ impl std::str::FromStr for Triangulation {
 impl std::str::FromStr for Domain {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
-        Domain::ALL
-            .into_iter()
-            .find(|d| d.name() == s)
-            .ok_or_else(|| format!("unknown domain {s:?}: use square1, square2, circle1 or circle2"))
+        Domain::ALL.into_iter().find(|d| d.name() == s).ok_or_else(|| {
+            format!("unknown domain {s:?}: use square1, square2, circle1 or circle2")
+        })
     }
 }
 
@@ -281,7 +282,11 @@ impl Checker {
 
     fn finite(&mut self, field: &str, value: f64) -> bool {
         if !value.is_finite() || value.abs() > limits::COORDINATE {
-            self.fail(field, value, format!("a finite number with magnitude ≤ {:e}", limits::COORDINATE));
+            self.fail(
+                field,
+                value,
+                format!("a finite number with magnitude ≤ {:e}", limits::COORDINATE),
+            );
             return false;
         }
         true
@@ -391,8 +396,10 @@ mod tests {
 
     #[test]
     fn minimal_json_takes_defaults() {
-        let spec = JobSpec::from_json(r#"{"surface": "a.stl", "mesh": {"grid": 7, "points_per_ring": 24}}"#)
-            .unwrap();
+        let spec = JobSpec::from_json(
+            r#"{"surface": "a.stl", "mesh": {"grid": 7, "points_per_ring": 24}}"#,
+        )
+        .unwrap();
         assert_eq!(spec.mesh.grid, 7);
         assert_eq!(spec.mesh.slices, 43);
         spec.validate().unwrap();

@@ -352,8 +352,10 @@ fn not_stl_reason(bytes: &[u8]) -> String {
 // ---------------------------------------------------------------------------------------------
 // Binary
 
+/// Reads a binary file whose size was checked to be `84 + 50·count`.
 fn read_binary(bytes: &[u8], count: u32, options: ReadOptions) -> Result<StlMesh, StlError> {
     let mut soup = Soup::new(options, StlFormat::Binary);
+    soup.triangles.reserve(count as usize);
     for (index, record) in bytes[BINARY_HEADER as usize..].chunks_exact(50).enumerate() {
         let record_offset = BINARY_HEADER + BINARY_RECORD * index as u64;
         let mut triangle = [[0.0; 3]; 3];
@@ -606,14 +608,9 @@ fn invalid_input(message: String) -> io::Error {
 }
 
 #[cfg(test)]
-#[path = "test_support.rs"]
-#[allow(dead_code, reason = "shared by several test modules; each uses only some helpers")]
-mod test_support;
-
-#[cfg(test)]
 mod tests {
-    use super::test_support::{TempDir, data_file};
     use super::*;
+    use crate::test_support::{TempDir, data_file};
 
     const STRICT: ReadOptions = ReadOptions { drop_degenerate: false };
     const LENIENT: ReadOptions = ReadOptions { drop_degenerate: true };
@@ -727,6 +724,13 @@ mod tests {
         assert_eq!(mesh.format, StlFormat::Ascii);
         assert_eq!(mesh.triangles.len(), 2);
         assert_eq!(mesh.triangles[1][0], [0.0, 0.0, 1.0]);
+    }
+
+    #[test]
+    fn ascii_with_byte_order_mark_and_blank_lines() {
+        let text = format!("\u{feff}\n\n{}", ascii(&tetrahedron()));
+        let mesh = read_stl(text.as_bytes(), STRICT).unwrap();
+        assert_eq!(mesh.triangles, tetrahedron());
     }
 
     #[test]

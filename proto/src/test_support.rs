@@ -1,8 +1,5 @@
 //! Test-only helpers shared by the format modules' unit tests: where the real data files are,
 //! and a temporary directory that cleans up after itself.
-//!
-//! Each format module includes this file with `#[cfg(test)] #[path = "test_support.rs"]`, so
-//! not every module uses every helper.
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};

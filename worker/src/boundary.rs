@@ -40,10 +40,16 @@ use crate::rings::Ring;
 pub struct BoundaryParams {
     /// Boundary points per ring, m [seed 1.4.1].
     pub points_per_ring: usize,
-    /// The plane x = x̂ that fixes the first ring's start point; `None`: the first ring's
-    /// area centroid (the original uses its centroid too; the seed tunes x̂ by eye).
+    /// The plane x = x̂ that fixes the first ring's start point. `None`: chosen
+    /// automatically (see [`sample`]); the seed tunes x̂ by eye.
     pub start_x: Option<f64>,
+    /// Boundary point indices that become the corners of the slice grid (for an n × n grid
+    /// on 4(n−1) boundary points: 0, n−1, 2(n−1), 3(n−1)). They steer the automatic x̂.
+    pub grid_corners: Vec<usize>,
 }
+
+/// Candidate planes x = x̂ tried by the automatic start-point choice.
+pub const START_CANDIDATES: usize = 200;
 
 /// Why boundary points could not be placed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -64,20 +70,85 @@ pub enum BoundaryError {
 /// closest to the previous ring's start point — a plumb foot on one of its edges or a vertex
 /// (the first condition). From the start point, points follow counter-clockwise at arc-length
 /// spacing L/m, L the ring's length.
+///
+/// Without a given x̂, it is chosen so that the boundary points that become grid corners turn
+/// as convexly as possible on every ring: among [`START_CANDIDATES`] planes across the first
+/// ring (and its centroid), the one maximizing the smallest turn (sine of the turning angle)
+/// at a grid-corner point over all rings; ties go to the plane nearest the centroid. A grid
+/// corner is a quad corner whose two edges are boundary edges, so a reflex or straight turn
+/// there makes the hexahedra above and below it inverted or degenerate whatever the interior
+/// nodes do. Without grid corners (e.g. the polar scheme), x̂ is the first ring's centroid.
 pub fn sample(rings: &[Ring], params: &BoundaryParams) -> Result<Vec<BoundaryRing>, BoundaryError> {
     let m = params.points_per_ring;
     if m < 3 {
         return Err(BoundaryError::TooFewPoints(m));
     }
+    let Some(first) = rings.first() else { return Ok(Vec::new()) };
+    let centroid_x = crate::geom::polygon_centroid(&first.points).x;
+    let x = match params.start_x {
+        Some(x) => x,
+        None if params.grid_corners.is_empty() => centroid_x,
+        None => best_start_x(rings, m, &params.grid_corners, centroid_x),
+    };
+    sample_from(rings, m, first_start(first, Some(x))?)
+}
+
+fn sample_from(
+    rings: &[Ring],
+    m: usize,
+    start: OnRing,
+) -> Result<Vec<BoundaryRing>, BoundaryError> {
     let mut out: Vec<BoundaryRing> = Vec::with_capacity(rings.len());
     for ring in rings {
         let start = match out.last() {
-            None => first_start(ring, params.start_x)?,
+            None => start,
             Some(prev) => closest_point(&ring.points, prev.points[0]),
         };
-        out.push(BoundaryRing { index: ring.index, z: ring.z, points: equidistant(&ring.points, start, m) });
+        out.push(BoundaryRing {
+            index: ring.index,
+            z: ring.z,
+            points: equidistant(&ring.points, start, m),
+        });
     }
     Ok(out)
+}
+
+/// The automatic x̂ (see [`sample`]).
+fn best_start_x(rings: &[Ring], m: usize, corners: &[usize], centroid_x: f64) -> f64 {
+    let (lo, hi) = rings[0]
+        .points
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.x), b.max(p.x)));
+    let mut candidates: Vec<f64> = (0..START_CANDIDATES)
+        .map(|c| lo + (hi - lo) * (c as f64 + 0.5) / START_CANDIDATES as f64)
+        .collect();
+    candidates.push(centroid_x);
+    let mut best = (f64::NEG_INFINITY, f64::INFINITY, centroid_x); // (score, distance, x)
+    for x in candidates {
+        let Ok(start) = first_start(&rings[0], Some(x)) else { continue };
+        let Ok(sampled) = sample_from(rings, m, start) else { continue };
+        let score =
+            sampled.iter().map(|b| corner_turn(&b.points, corners)).fold(f64::INFINITY, f64::min);
+        let dist = (x - centroid_x).abs();
+        if score > best.0 + 1e-12 || (score >= best.0 - 1e-12 && dist < best.1) {
+            best = (score, dist, x);
+        }
+    }
+    best.2
+}
+
+/// Smallest sine of the turning angle at the given boundary points (positive: convex).
+fn corner_turn(p: &[Point2], corners: &[usize]) -> f64 {
+    let n = p.len();
+    corners
+        .iter()
+        .map(|&k| {
+            let (a, b, c) = (p[(k + n - 1) % n], p[k % n], p[(k + 1) % n]);
+            let (u, v) = (b - a, c - b);
+            let d = u.norm() * v.norm();
+            if d > 0.0 { crate::geom::cross2(u, v) / d } else { -1.0 }
+        })
+        .fold(f64::INFINITY, f64::min)
 }
 
 /// Position on a closed polygon: edge `edge` (from vertex edge to edge+1), parameter `s` ∈ [0,1].
@@ -105,7 +176,9 @@ fn first_start(ring: &Ring, start_x: Option<f64>) -> Result<OnRing, BoundaryErro
         }
     }
     best.map(|b| b.1).ok_or_else(|| {
-        let (min, max) = pts.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.x), b.max(p.x)));
+        let (min, max) = pts
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.x), b.max(p.x)));
         BoundaryError::StartPlaneMisses { index: ring.index, z: ring.z, x, min, max }
     })
 }
@@ -173,7 +246,8 @@ mod tests {
     #[test]
     fn points_are_equidistant_and_start_below_the_centre() {
         let rings = vec![circle(0, 0.0, 400, 2.0, 0.1), circle(1, 1.0, 400, 2.0, 0.3)];
-        let b = sample(&rings, &BoundaryParams { points_per_ring: 16, start_x: None }).unwrap();
+        let b =
+            sample(&rings, &BoundaryParams { points_per_ring: 16, ..Default::default() }).unwrap();
         let p = &b[0].points;
         assert_eq!(p.len(), 16);
         // Start: x = 0 (centroid), lower y.
@@ -190,7 +264,11 @@ mod tests {
     #[test]
     fn start_plane_outside_is_an_error() {
         let rings = vec![circle(0, 5.0, 40, 1.0, 0.0)];
-        let e = sample(&rings, &BoundaryParams { points_per_ring: 8, start_x: Some(3.0) }).unwrap_err();
+        let e = sample(
+            &rings,
+            &BoundaryParams { points_per_ring: 8, start_x: Some(3.0), grid_corners: vec![] },
+        )
+        .unwrap_err();
         assert!(e.to_string().contains("x ∈ [-1"), "{e}");
     }
 
@@ -199,7 +277,12 @@ mod tests {
         let r = BoundaryRing {
             index: 0,
             z: 0.0,
-            points: vec![Point2::new(0., 0.), Point2::new(1., 0.), Point2::new(1., 1.), Point2::new(0., 1.)],
+            points: vec![
+                Point2::new(0., 0.),
+                Point2::new(1., 0.),
+                Point2::new(1., 1.),
+                Point2::new(0., 1.),
+            ],
         };
         assert_eq!(r.at(0.5), Point2::new(0.5, 0.0));
         assert_eq!(r.at(3.5), Point2::new(0.0, 0.5));

@@ -112,7 +112,12 @@ fn all_convex_around(points: &[Point2], n: usize, i: usize, j: usize) -> bool {
 /// Mean length of the edges from interior node (i, j) to its four direct neighbours.
 fn local_size(points: &[Point2], n: usize, i: usize, j: usize) -> f64 {
     let p = points[j * n + i];
-    let nb = [points[j * n + i - 1], points[j * n + i + 1], points[(j - 1) * n + i], points[(j + 1) * n + i]];
+    let nb = [
+        points[j * n + i - 1],
+        points[j * n + i + 1],
+        points[(j - 1) * n + i],
+        points[(j + 1) * n + i],
+    ];
     nb.iter().map(|q| (q - p).norm()).sum::<f64>() / 4.0
 }
 
@@ -153,7 +158,14 @@ fn untangle(points: &mut [Point2], n: usize, params: &ImproveParams) -> ImproveI
 }
 
 /// Tries random deflections of node (i, j); keeps the first that raises its quads' score.
-fn deflect(points: &mut [Point2], n: usize, i: usize, j: usize, params: &ImproveParams, rng: &mut SplitMix64) -> bool {
+fn deflect(
+    points: &mut [Point2],
+    n: usize,
+    i: usize,
+    j: usize,
+    params: &ImproveParams,
+    rng: &mut SplitMix64,
+) -> bool {
     let k = j * n + i;
     let origin = points[k];
     let before = score_around(points, n, i, j);
@@ -182,13 +194,14 @@ fn smooth(points: &mut [Point2], n: usize, sweeps: usize) -> usize {
                     for di in [-1isize, 0, 1] {
                         if di != 0 || dj != 0 {
                             let q = (j as isize + dj) as usize * n + (i as isize + di) as usize;
-                            c += points[q].coords;
+                            let w = if di == 0 || dj == 0 { 2.0 } else { 1.0 };
+                            c += points[q].coords * w;
                         }
                     }
                 }
                 let old = points[k];
                 let was_valid = all_convex_around(points, n, i, j);
-                points[k] = Point2::from(c / 8.0);
+                points[k] = Point2::from(c / 12.0);
                 if was_valid && !all_convex_around(points, n, i, j) {
                     points[k] = old;
                     rejected += 1;

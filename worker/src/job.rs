@@ -1,11 +1,11 @@
 //! A whole job from files to files: read the surface a [`JobSpec`] names, mesh it, write the
 //! results into an output directory. The CLI's `run` and `mesh3d` commands are thin wrappers.
 
+use crate::geom::Vector3;
 use crate::output;
 use crate::pipeline::{self, MeshError, MeshParams, MeshResult, StageTimer};
 use crate::progress::{Progress, Stage};
 use crate::surface::{self, Surface, SurfaceParams};
-use crate::geom::Vector3;
 use myomesh_proto::quality::MeshReport;
 use myomesh_proto::spec::JobSpec;
 use myomesh_proto::stl::{self, ReadOptions};
@@ -30,7 +30,8 @@ pub enum JobError {
 impl JobError {
     /// Whether the job failed because of its input (as opposed to the machine).
     pub fn is_user_error(&self) -> bool {
-        !matches!(self, JobError::Write { .. }) && !matches!(self, JobError::Stl(stl::StlError::Io { .. }))
+        !matches!(self, JobError::Write { .. })
+            && !matches!(self, JobError::Stl(stl::StlError::Io { .. }))
     }
 }
 
@@ -71,7 +72,12 @@ pub fn load_surface(spec: &JobSpec, base: &Path) -> Result<(Surface, Vec<String>
 }
 
 /// Runs the job: surface → mesh → `mesh.vts`, `mesh.bin`, `quality.json` in `out`.
-pub fn run(spec: &JobSpec, base: &Path, out: &Path, progress: &dyn Progress) -> Result<JobOutput, JobError> {
+pub fn run(
+    spec: &JobSpec,
+    base: &Path,
+    out: &Path,
+    progress: &dyn Progress,
+) -> Result<JobOutput, JobError> {
     let start = Instant::now();
     spec.validate()?;
     progress.report(Stage::Surface, 0, 1);
@@ -82,14 +88,16 @@ pub fn run(spec: &JobSpec, base: &Path, out: &Path, progress: &dyn Progress) -> 
     let result = pipeline::mesh3d(&surface, &spec.mesh, &MeshParams::default(), progress)?;
     timer.laps.extend(result.stage_seconds.iter().cloned());
     warnings.extend(result.warnings.iter().cloned());
-    std::fs::create_dir_all(out).map_err(|source| JobError::Write { path: out.to_path_buf(), source })?;
+    std::fs::create_dir_all(out)
+        .map_err(|source| JobError::Write { path: out.to_path_buf(), source })?;
     progress.report(Stage::Output, 0, 3);
     let t_out = Instant::now();
-    let write = |name: &str, f: &dyn Fn(&Path) -> std::io::Result<()>| -> Result<PathBuf, JobError> {
-        let path = out.join(name);
-        f(&path).map_err(|source| JobError::Write { path: path.clone(), source })?;
-        Ok(path)
-    };
+    let write =
+        |name: &str, f: &dyn Fn(&Path) -> std::io::Result<()>| -> Result<PathBuf, JobError> {
+            let path = out.join(name);
+            f(&path).map_err(|source| JobError::Write { path: path.clone(), source })?;
+            Ok(path)
+        };
     let mut files = Vec::new();
     if spec.output.vtk {
         files.push(write("mesh.vts", &|p| output::write_vts(p, &result.mesh, &result.elements))?);

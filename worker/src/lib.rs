@@ -24,8 +24,8 @@ pub mod quadrangulate;
 pub mod improve;
 pub mod stack;
 pub mod quality;
-// pub mod output; (waiting for upstream stages)
-// pub mod pipeline; (waiting for upstream stages)
-// pub mod job; (waiting for upstream stages)
+pub mod output;
+pub mod pipeline;
+pub mod job;
 pub mod synth;
-// pub mod study; (waiting for upstream stages)
+pub mod study;

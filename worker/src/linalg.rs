@@ -136,7 +136,11 @@ impl Jacobi {
         let mut inv_diag = Vec::with_capacity(d.len());
         for (i, &v) in d.iter().enumerate() {
             if !(v > 0.0 && v.is_finite()) {
-                return Err(SolveError::NotPositiveDefinite { iteration: 0, row: Some(i), value: v });
+                return Err(SolveError::NotPositiveDefinite {
+                    iteration: 0,
+                    row: Some(i),
+                    value: v,
+                });
             }
             inv_diag.push(1.0 / v);
         }
@@ -219,10 +223,18 @@ pub fn pcg<A: LinearOperator, M: Preconditioner>(
 ) -> Result<CgInfo, SolveError> {
     let n = a.dim();
     if b.len() != n {
-        return Err(SolveError::DimensionMismatch { what: "right-hand side", expected: n, found: b.len() });
+        return Err(SolveError::DimensionMismatch {
+            what: "right-hand side",
+            expected: n,
+            found: b.len(),
+        });
     }
     if x.len() != n {
-        return Err(SolveError::DimensionMismatch { what: "solution vector", expected: n, found: x.len() });
+        return Err(SolveError::DimensionMismatch {
+            what: "solution vector",
+            expected: n,
+            found: x.len(),
+        });
     }
     if b.iter().chain(x.iter()).any(|v| !v.is_finite()) {
         return Err(SolveError::NonFinite { what: "right-hand side or initial guess" });
@@ -263,7 +275,11 @@ pub fn pcg<A: LinearOperator, M: Preconditioner>(
         m.apply(&r, &mut z);
         let rz_new = dot(&r, &z);
         if !(rz_new > 0.0 && rz_new.is_finite()) {
-            return Err(SolveError::NotPositiveDefinite { iteration: it, row: None, value: rz_new });
+            return Err(SolveError::NotPositiveDefinite {
+                iteration: it,
+                row: None,
+                value: rz_new,
+            });
         }
         let beta = rz_new / rz;
         rz = rz_new;
@@ -332,7 +348,11 @@ mod tests {
 
     #[test]
     fn triplets_sum_duplicates_and_sort() {
-        let a = Csr::from_triplets(2, &[(1, 1, 2.0), (0, 1, 1.0), (0, 0, 3.0), (1, 1, 5.0), (0, 1, 1.0)]).unwrap();
+        let a = Csr::from_triplets(
+            2,
+            &[(1, 1, 2.0), (0, 1, 1.0), (0, 0, 3.0), (1, 1, 5.0), (0, 1, 1.0)],
+        )
+        .unwrap();
         assert_eq!(a.nnz(), 3);
         assert_eq!(a.row(0).collect::<Vec<_>>(), vec![(0, 3.0), (1, 2.0)]);
         assert_eq!(a.row(1).collect::<Vec<_>>(), vec![(1, 7.0)]);
@@ -340,7 +360,10 @@ mod tests {
         let mut y = [0.0; 2];
         a.mul_vec(&[1.0, 2.0], &mut y);
         assert_eq!(y, [7.0, 14.0]);
-        assert!(matches!(Csr::from_triplets(2, &[(2, 0, 1.0)]), Err(SolveError::IndexOutOfRange { .. })));
+        assert!(matches!(
+            Csr::from_triplets(2, &[(2, 0, 1.0)]),
+            Err(SolveError::IndexOutOfRange { .. })
+        ));
     }
 
     #[test]
@@ -413,7 +436,10 @@ mod tests {
         let b = vec![1.0; 50];
         let mut x = vec![0.0; 50];
         let p = CgParams { max_iterations: 3, ..CgParams::default() };
-        assert!(matches!(cg(&a, &b, &mut x, &p), Err(SolveError::NotConverged { iterations: 3, .. })));
+        assert!(matches!(
+            cg(&a, &b, &mut x, &p),
+            Err(SolveError::NotConverged { iterations: 3, .. })
+        ));
         let mut x = vec![0.0; 49];
         assert!(matches!(cg(&a, &b, &mut x, &p), Err(SolveError::DimensionMismatch { .. })));
         let neg = Csr::from_triplets(2, &[(0, 0, 1.0), (1, 1, -1.0)]).unwrap();
@@ -423,7 +449,8 @@ mod tests {
             Err(SolveError::NotPositiveDefinite { row: Some(1), .. })
         ));
         // Indefinite with a positive diagonal: breakdown detected inside the iteration.
-        let indef = Csr::from_triplets(2, &[(0, 0, 1.0), (0, 1, 2.0), (1, 0, 2.0), (1, 1, 1.0)]).unwrap();
+        let indef =
+            Csr::from_triplets(2, &[(0, 0, 1.0), (0, 1, 2.0), (1, 0, 2.0), (1, 1, 1.0)]).unwrap();
         let mut x = vec![0.0; 2];
         assert!(matches!(
             cg(&indef, &[1.0, -1.0], &mut x, &CgParams::default()),

@@ -1,1 +1,340 @@
-fn main() {}
+//! `myomesh-worker`: run the meshing pipeline from the command line.
+//!
+//! Subcommands: `run SPEC.json` (a job spec), `mesh3d` (the serial mesher with its options
+//! as flags), `study` (all triangulation × domain combinations, the seed's Fig. 1.18),
+//! `demo` (a generated muscle end to end) and `synth` (write a generated muscle surface).
+//! The interface of `mesh3d` is stable: scripts depend on it.
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Parser, Subcommand};
+use myomesh_proto::spec::{Domain, JobSpec, MeshSpec, MultipleLoops, Triangulation};
+use myomesh_worker::job::{self, JobOutput};
+use myomesh_worker::progress::{Progress, Stage};
+use myomesh_worker::{study, synth};
+use std::cell::Cell;
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "myomesh-worker",
+    version,
+    about = "Structured hexahedral muscle meshes from STL surfaces"
+)]
+struct Cli {
+    /// Print nothing but errors.
+    #[arg(long, short, global = true)]
+    quiet: bool,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Run a job spec (JSON); a relative surface path is relative to the spec file.
+    Run {
+        spec: PathBuf,
+        /// Output directory.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Serial structured 3D mesh of a muscle (Alg. 1): writes mesh.vts, mesh.bin, quality.json.
+    Mesh3d {
+        #[command(flatten)]
+        mesh: MeshArgs,
+        /// Slice triangulation: hull (Delaunay of the boundary points), cdt (constrained
+        /// Delaunay with refinement) or fan (centre point).
+        #[arg(long, default_value = "fan")]
+        triangulation: Triangulation,
+        /// Parameter domain and grid scheme: square1, square2, circle1 or circle2.
+        #[arg(long, default_value = "circle2")]
+        domain: Domain,
+        /// Untangle and smooth every slice grid (seed 1.5.2).
+        #[arg(long)]
+        improve: bool,
+        /// Output directory.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Mesh quality and time of all 12 triangulation × domain combinations (seed Fig. 1.18):
+    /// prints the table and writes study.csv and study.svg.
+    Study {
+        #[command(flatten)]
+        mesh: MeshArgs,
+        /// Also run every combination with improvement.
+        #[arg(long)]
+        with_improve: bool,
+        /// Time every combination this many times and report the fastest run.
+        #[arg(long, default_value_t = 3)]
+        repeat: usize,
+        /// Output directory for study.csv and study.svg.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Generate a muscle surface, mesh it and print where the results are.
+    Demo {
+        /// Synthetic shape: fusiform, elliptic, concave, tilted or grooved.
+        #[arg(long, default_value = "grooved")]
+        shape: String,
+        /// Output directory.
+        #[arg(long, default_value = "results/demo")]
+        out: PathBuf,
+    },
+    /// Write a generated muscle surface as binary STL.
+    Synth {
+        /// fusiform, elliptic, concave, tilted or grooved.
+        #[arg(long, default_value = "fusiform")]
+        shape: String,
+        /// Points around each ring of the generated surface.
+        #[arg(long, default_value_t = 96)]
+        around: usize,
+        /// Rings along the muscle.
+        #[arg(long, default_value_t = 120)]
+        along: usize,
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+/// Options shared by the meshing commands.
+#[derive(Args, Debug)]
+struct MeshArgs {
+    /// The muscle surface (STL, ASCII or binary), long axis along z.
+    #[arg(long)]
+    surface: PathBuf,
+    /// Bottom and top of the meshed part, BOTTOM:TOP in surface units (after scaling).
+    #[arg(long, default_value = "40:260", value_parser = parse_range)]
+    z_range: (f64, f64),
+    /// Number of slices (node layers along z).
+    #[arg(long, default_value_t = 43)]
+    slices: usize,
+    /// Equidistant boundary points per ring.
+    #[arg(long, default_value_t = 40)]
+    points_per_ring: usize,
+    /// Grid nodes per direction in every slice.
+    #[arg(long, default_value_t = 11)]
+    grid: usize,
+    /// x of the plane that fixes the first ring's start point (default: its centroid).
+    #[arg(long)]
+    start_x: Option<f64>,
+    /// Slices with several loops: error, or keep the largest.
+    #[arg(long, default_value = "error", value_parser = parse_loops)]
+    loops: MultipleLoops,
+    /// Scale factor applied to the surface first (0.1: mm → cm).
+    #[arg(long, default_value_t = 1.0)]
+    scale: f64,
+    /// Translation X,Y,Z applied after scaling.
+    #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true)]
+    translate: Option<[f64; 3]>,
+    /// Drop zero-area triangles instead of rejecting the STL.
+    #[arg(long)]
+    drop_degenerate: bool,
+    /// Seed of the untangling step's random deflections.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Unix time for the .bin header (default: SOURCE_DATE_EPOCH or now).
+    #[arg(long)]
+    timestamp: Option<i64>,
+}
+
+fn parse_range(s: &str) -> Result<(f64, f64), String> {
+    let (a, b) =
+        s.split_once(':').ok_or_else(|| format!("{s:?}: expected BOTTOM:TOP, e.g. 40:260"))?;
+    let f =
+        |v: &str| v.trim().parse::<f64>().map_err(|_| format!("{v:?} in {s:?} is not a number"));
+    Ok((f(a)?, f(b)?))
+}
+
+fn parse_vec3(s: &str) -> Result<[f64; 3], String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|x| x.trim().parse::<f64>().map_err(|_| format!("{x:?} in {s:?} is not a number")))
+        .collect::<Result<_, _>>()?;
+    v.try_into().map_err(|_| format!("{s:?}: expected X,Y,Z"))
+}
+
+fn parse_loops(s: &str) -> Result<MultipleLoops, String> {
+    match s {
+        "error" => Ok(MultipleLoops::Error),
+        "largest" => Ok(MultipleLoops::Largest),
+        _ => Err(format!("{s:?}: use error or largest")),
+    }
+}
+
+impl MeshArgs {
+    fn spec(&self, triangulation: Triangulation, domain: Domain, improve: bool) -> JobSpec {
+        let mut spec = JobSpec::new(self.surface.to_string_lossy());
+        spec.surface_options.scale = self.scale;
+        spec.surface_options.translate = self.translate.unwrap_or([0.0; 3]);
+        spec.surface_options.drop_degenerate = self.drop_degenerate;
+        spec.mesh = MeshSpec {
+            z_range: [self.z_range.0, self.z_range.1],
+            slices: self.slices,
+            points_per_ring: self.points_per_ring,
+            grid: self.grid,
+            triangulation,
+            domain,
+            improve,
+            start_x: self.start_x,
+            multiple_loops: self.loops,
+            seed: self.seed,
+        };
+        spec.output.timestamp = self.timestamp;
+        spec
+    }
+}
+
+/// Progress on stderr: a rewritten line on a terminal, one line per stage otherwise.
+struct Display {
+    quiet: bool,
+    tty: bool,
+    start: Instant,
+    last: Cell<Option<Stage>>,
+}
+
+impl Display {
+    fn new(quiet: bool) -> Display {
+        Display {
+            quiet,
+            tty: std::io::stderr().is_terminal(),
+            start: Instant::now(),
+            last: Cell::new(None),
+        }
+    }
+}
+
+impl Progress for Display {
+    fn report(&self, stage: Stage, done: usize, total: usize) {
+        if self.quiet {
+            return;
+        }
+        let t = self.start.elapsed().as_secs_f64();
+        let mut err = std::io::stderr().lock();
+        if self.tty {
+            let width = 30;
+            let filled = if total == 0 { width } else { done * width / total };
+            let bar: String = (0..width).map(|k| if k < filled { '#' } else { '.' }).collect();
+            let _ = write!(err, "\r{:>8} [{bar}] {done}/{total}  {t:6.2} s", stage.name());
+            if done == total {
+                let _ = writeln!(err);
+            }
+        } else if done == total && self.last.get() != Some(stage) {
+            let _ = writeln!(err, "{:>8} done ({done}) at {t:.3} s", stage.name());
+            self.last.set(Some(stage));
+        }
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(&cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: &Cli) -> Result<()> {
+    let display = Display::new(cli.quiet);
+    match &cli.command {
+        Command::Run { spec, out } => {
+            let text = std::fs::read_to_string(spec)
+                .with_context(|| format!("cannot read {}", spec.display()))?;
+            let job = JobSpec::from_json(&text)
+                .with_context(|| format!("{} is not a valid job spec", spec.display()))?;
+            let base = spec.parent().unwrap_or(Path::new("."));
+            let output = job::run(&job, base, out, &display)?;
+            summarize(cli.quiet, &output);
+        }
+        Command::Mesh3d { mesh, triangulation, domain, improve, out } => {
+            let spec = mesh.spec(*triangulation, *domain, *improve);
+            let output = job::run(&spec, Path::new("."), out, &display)?;
+            summarize(cli.quiet, &output);
+        }
+        Command::Study { mesh, with_improve, repeat, out } => {
+            let base = mesh.spec(Triangulation::Fan, Domain::Circle2, false);
+            let rows = study::run(&base, *with_improve, (*repeat).max(1), &|line| {
+                if !cli.quiet {
+                    eprintln!("{line}");
+                }
+            })?;
+            std::fs::create_dir_all(out)
+                .with_context(|| format!("cannot create {}", out.display()))?;
+            let csv = out.join("study.csv");
+            let svg = out.join("study.svg");
+            myomesh_proto::atomic::write_file(&csv, study::csv(&rows).as_bytes())?;
+            myomesh_proto::atomic::write_file(&svg, study::svg(&rows).as_bytes())?;
+            println!("{}", study::table(&rows));
+            println!("wrote {} and {}", csv.display(), svg.display());
+        }
+        Command::Demo { shape, out } => demo(cli.quiet, shape, out, &display)?,
+        Command::Synth { shape, around, along, out } => {
+            let s = synth::MuscleShape::named(shape).with_context(|| {
+                format!("unknown shape {shape:?}: use {}", synth::PRESET_NAMES.join(", "))
+            })?;
+            if *around < 8 || *along < 3 {
+                bail!("--around must be ≥ 8 and --along ≥ 3 (got {around} and {along})");
+            }
+            let tris = s.triangles(synth::Resolution { around: *around, along: *along });
+            myomesh_proto::stl::write_stl_file(out, &tris, myomesh_proto::stl::StlFormat::Binary)
+                .with_context(|| format!("cannot write {}", out.display()))?;
+            println!("wrote {} ({} triangles)", out.display(), tris.len());
+        }
+    }
+    Ok(())
+}
+
+fn summarize(quiet: bool, output: &JobOutput) {
+    let r = &output.report;
+    for w in &r.warnings {
+        eprintln!("warning: {w}");
+    }
+    if quiet {
+        return;
+    }
+    let q = &r.quality;
+    println!(
+        "mesh {}×{}×{} nodes: rel. edge length std {:.4}, length variance {:.4}, angle variance {:.4} rad², \
+         min scaled Jacobian {:.3}, {} inverted, {:.3} s",
+        r.nodes[0],
+        r.nodes[1],
+        r.nodes[2],
+        q.rel_length_std,
+        q.length_variance,
+        q.angle_variance,
+        q.min_scaled_jacobian,
+        q.inverted_elements,
+        r.seconds
+    );
+    for f in &output.files {
+        println!("wrote {}", f.display());
+    }
+}
+
+fn demo(quiet: bool, shape: &str, out: &Path, display: &Display) -> Result<()> {
+    let s = synth::MuscleShape::named(shape).with_context(|| {
+        format!("unknown shape {shape:?}: use {}", synth::PRESET_NAMES.join(", "))
+    })?;
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let stl = out.join("muscle.stl");
+    let tris = s.triangles(synth::Resolution { around: 96, along: 120 });
+    myomesh_proto::stl::write_stl_file(&stl, &tris, myomesh_proto::stl::StlFormat::Binary)
+        .with_context(|| format!("cannot write {}", stl.display()))?;
+    let mut spec = JobSpec::new(stl.to_string_lossy());
+    // The belly, clear of the caps: 5 % of the length off each end.
+    spec.mesh.z_range = [0.05 * s.length, 0.95 * s.length];
+    spec.mesh.improve = true;
+    let output = job::run(&spec, Path::new("."), out, display)?;
+    if !quiet {
+        println!("generated {shape} muscle surface: {}", stl.display());
+    }
+    summarize(quiet, &output);
+    if !quiet {
+        println!("results are in {}", out.display());
+    }
+    Ok(())
+}

@@ -7,8 +7,8 @@
 //!   original's serial `create_mesh.py` writes it).
 //! * `quality.json` — the [`MeshReport`].
 
-use crate::stack::HexMesh;
 use crate::quality::ElementQuality;
+use crate::stack::HexMesh;
 use myomesh_proto::fibers::{FiberHeader, FiberWriter};
 use myomesh_proto::quality::MeshReport;
 use myomesh_proto::vtk::{self, Field, NamedField};
@@ -43,8 +43,14 @@ pub fn write_vts(path: &Path, mesh: &HexMesh, elements: &ElementQuality) -> io::
         &points,
         &[NamedField { name: "slice", field: Field::Ints(&slice) }],
         &[
-            NamedField { name: "scaled_jacobian", field: Field::Scalars(&elements.scaled_jacobian) },
-            NamedField { name: "aspect_ratio", field: Field::Scalars(&finite(&elements.aspect_ratio)) },
+            NamedField {
+                name: "scaled_jacobian",
+                field: Field::Scalars(&elements.scaled_jacobian),
+            },
+            NamedField {
+                name: "aspect_ratio",
+                field: Field::Scalars(&finite(&elements.aspect_ratio)),
+            },
         ],
     )
 }

@@ -106,7 +106,11 @@ pub fn mesh3d(
     progress.report(Stage::Rings, zs.len(), zs.len());
     timer.lap("rings");
 
-    let bparams = BoundaryParams { points_per_ring: spec.points_per_ring, start_x: spec.start_x };
+    let bparams = BoundaryParams {
+        points_per_ring: spec.points_per_ring,
+        start_x: spec.start_x,
+        grid_corners: grid_corner_points(spec.domain, spec.grid, spec.points_per_ring),
+    };
     let boundary = boundary::sample(&ring_list, &bparams)?;
     timer.lap("boundary");
 
@@ -137,6 +141,21 @@ pub fn mesh3d(
         projected_grid_points: slices.iter().map(|s| s.projected).sum(),
         warnings,
     })
+}
+
+/// Boundary point indices that become corners of the slice grid: for the square schemes and
+/// circle 2 the grid corners (0,0), (n−1,0), (n−1,n−1), (0,n−1) where they fall on a boundary
+/// point; none for the polar scheme, whose boundary column has no corners.
+pub fn grid_corner_points(domain: Domain, n: usize, n_ring: usize) -> Vec<usize> {
+    if domain == Domain::Circle1 {
+        return Vec::new();
+    }
+    [(0, 0), (n - 1, 0), (n - 1, n - 1), (0, n - 1)]
+        .into_iter()
+        .filter_map(|(i, j)| quadrangulate::boundary_parameter(domain, n, i, j, n_ring))
+        .filter(|t| t.fract() == 0.0)
+        .map(|t| t as usize)
+        .collect()
 }
 
 /// Wall-clock laps of the pipeline's stages.
@@ -187,10 +206,12 @@ fn mesh_slices(
     p: &SliceParams,
     progress: &dyn Progress,
 ) -> Result<Vec<SliceGrid>, MeshError> {
-    let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(rings.len()).max(1);
+    let threads =
+        std::thread::available_parallelism().map_or(1, |n| n.get()).min(rings.len()).max(1);
     let next = AtomicUsize::new(0);
     let done = AtomicUsize::new(0);
-    let mut results: Vec<Option<Result<SliceGrid, MeshError>>> = (0..rings.len()).map(|_| None).collect();
+    let mut results: Vec<Option<Result<SliceGrid, MeshError>>> =
+        (0..rings.len()).map(|_| None).collect();
     let total = rings.len();
     std::thread::scope(|scope| {
         let handles: Vec<_> = (0..threads)
@@ -230,10 +251,12 @@ fn mesh_slice(ring: &BoundaryRing, p: &SliceParams) -> Result<SliceGrid, MeshErr
         .map_err(|source| MeshError::Triangulate { index, z, source })?;
     let map = harmonic::solve(&tri, p.domain, &p.params.harmonic)
         .map_err(|source| MeshError::Harmonic { index, z, source })?;
-    let (grid, info) = quadrangulate::quadrangulate(ring, &map, p.domain, p.n, &p.params.quadrangulate)
-        .map_err(|source| MeshError::Quadrangulate { index, z, source })?;
+    let (grid, info) =
+        quadrangulate::quadrangulate(ring, &map, p.domain, p.n, &p.params.quadrangulate)
+            .map_err(|source| MeshError::Quadrangulate { index, z, source })?;
     let mut points = grid.points;
-    let mut out = SliceGrid { points: Vec::new(), untangle_moves: 0, rejected: 0, projected: info.projected };
+    let mut out =
+        SliceGrid { points: Vec::new(), untangle_moves: 0, rejected: 0, projected: info.projected };
     if let Some(ip) = &p.improve {
         let ip = ImproveParams { seed: ip.seed.wrapping_add(index as u64), ..ip.clone() };
         let r = improve::improve(&mut points, p.n, &ip);

@@ -47,7 +47,12 @@ pub fn evaluate(mesh: &HexMesh) -> (MeshQuality, ElementQuality) {
         let s = mesh.slice(k);
         let r = rel_length_std(&s, mesh.nx, mesh.ny);
         let inv = inverted_quads(&s, mesh.nx, mesh.ny);
-        q.slices.push(SliceQuality { index: k, z: mesh.node(0, 0, k).z, rel_length_std: r, inverted_quads: inv });
+        q.slices.push(SliceQuality {
+            index: k,
+            z: mesh.node(0, 0, k).z,
+            rel_length_std: r,
+            inverted_quads: inv,
+        });
         q.inverted_quads += inv;
         rel += r;
         lvar += script_length_variance(&s, mesh.nx, mesh.ny);
@@ -141,7 +146,8 @@ pub fn inverted_quads(s: &[Point2], nx: usize, ny: usize) -> usize {
     let mut bad = 0;
     for j in 0..ny - 1 {
         for i in 0..nx - 1 {
-            let c = [s[j * nx + i], s[j * nx + i + 1], s[(j + 1) * nx + i + 1], s[(j + 1) * nx + i]];
+            let c =
+                [s[j * nx + i], s[j * nx + i + 1], s[(j + 1) * nx + i + 1], s[(j + 1) * nx + i]];
             if (0..4).any(|k| orient2d(c[k], c[(k + 1) % 4], c[(k + 2) % 4]) <= 0.0) {
                 bad += 1;
             }

@@ -94,11 +94,17 @@ pub fn slice_heights(bottom: f64, top: f64, n: usize) -> Vec<f64> {
     if n == 1 {
         return vec![bottom];
     }
-    (0..n).map(|k| if k + 1 == n { top } else { bottom + (top - bottom) * k as f64 / (n - 1) as f64 }).collect()
+    (0..n)
+        .map(|k| if k + 1 == n { top } else { bottom + (top - bottom) * k as f64 / (n - 1) as f64 })
+        .collect()
 }
 
 /// Slices `surface` at every height of `zs`; ring k belongs to `zs[k]`.
-pub fn slice(surface: &Surface, zs: &[f64], params: &RingParams) -> Result<Vec<SliceResult>, SliceError> {
+pub fn slice(
+    surface: &Surface,
+    zs: &[f64],
+    params: &RingParams,
+) -> Result<Vec<SliceResult>, SliceError> {
     let index = ZIndex::new(surface);
     zs.iter().enumerate().map(|(k, &z)| slice_at(surface, &index, k, z, params)).collect()
 }
@@ -136,8 +142,7 @@ impl ZIndex {
         // Every candidate has min z in [z − max_span, z].
         let lo = self.spans.partition_point(|s| s.0 < z - self.max_span);
         let hi = self.spans.partition_point(|s| s.0 <= z);
-        let mut c: Vec<u32> =
-            self.spans[lo..hi].iter().filter(|s| s.1 >= z).map(|s| s.2).collect();
+        let mut c: Vec<u32> = self.spans[lo..hi].iter().filter(|s| s.1 >= z).map(|s| s.2).collect();
         c.sort_unstable();
         c
     }
@@ -199,7 +204,12 @@ pub fn slice_at(
         }
     }
     if nodes.is_empty() {
-        return Err(SliceError::NoLoop { index, z, surface_min: zindex.z_min, surface_max: zindex.z_max });
+        return Err(SliceError::NoLoop {
+            index,
+            z,
+            surface_min: zindex.z_min,
+            surface_max: zindex.z_max,
+        });
     }
     let loops = chain_loops(surface, &nodes, &links, &degree, index, z)?;
     pick_loop(loops, index, z, params)
@@ -376,7 +386,10 @@ mod tests {
         s.vertices.extend(a.vertices.iter().map(|p| Point3::new(p.x + 5.0, p.y, p.z)));
         s.triangles.extend(a.triangles.iter().map(|t| t.map(|v| v + off)));
         let e = one(&s, 1.0).unwrap_err();
-        assert!(matches!(e, SliceError::MultipleLoops { ref areas, .. } if areas.len() == 2), "{e}");
+        assert!(
+            matches!(e, SliceError::MultipleLoops { ref areas, .. } if areas.len() == 2),
+            "{e}"
+        );
         let params = RingParams { multiple_loops: MultipleLoops::Largest };
         let r = slice_at(&s, &ZIndex::new(&s), 0, 1.0, &params).unwrap();
         assert_eq!(r.dropped_areas.len(), 1);

@@ -22,7 +22,9 @@ pub struct HexMesh {
 pub enum StackError {
     #[error("need at least 2 slices to form elements, got {0}")]
     TooFewSlices(usize),
-    #[error("slice {index} has {got} grid nodes, slice 0 has {want}: all slices need the same grid")]
+    #[error(
+        "slice {index} has {got} grid nodes, slice 0 has {want}: all slices need the same grid"
+    )]
     GridMismatch { index: usize, got: usize, want: usize },
     #[error("slices {below} and {above} are not in increasing z ({z_below} ≥ {z_above})")]
     NotIncreasing { below: usize, above: usize, z_below: f64, z_above: f64 },
@@ -108,7 +110,8 @@ impl HexMesh {
                 for i in 0..ex {
                     let mut e = [0u32; 27];
                     for (c, slot) in e.iter_mut().enumerate() {
-                        *slot = self.index(2 * i + c % 3, 2 * j + (c / 3) % 3, 2 * k + c / 9) as u32;
+                        *slot =
+                            self.index(2 * i + c % 3, 2 * j + (c / 3) % 3, 2 * k + c / 9) as u32;
                     }
                     out.push(e);
                 }
@@ -127,7 +130,13 @@ impl HexMesh {
     /// and increasing.
     pub fn sanity_check(&self) -> Result<(), String> {
         if self.nodes.len() != self.nx * self.ny * self.nz {
-            return Err(format!("{} nodes for {}×{}×{}", self.nodes.len(), self.nx, self.ny, self.nz));
+            return Err(format!(
+                "{} nodes for {}×{}×{}",
+                self.nodes.len(),
+                self.nx,
+                self.ny,
+                self.nz
+            ));
         }
         if let Some(p) = self.nodes.iter().position(|p| !p.coords.iter().all(|c| c.is_finite())) {
             return Err(format!("node {p} is not finite"));
@@ -150,7 +159,8 @@ mod tests {
     use super::*;
 
     fn cube(n: usize, nz: usize) -> HexMesh {
-        let g: Vec<Point2> = (0..n * n).map(|q| Point2::new((q % n) as f64, (q / n) as f64)).collect();
+        let g: Vec<Point2> =
+            (0..n * n).map(|q| Point2::new((q % n) as f64, (q / n) as f64)).collect();
         let zs: Vec<f64> = (0..nz).map(|k| k as f64).collect();
         HexMesh::from_slices(n, &vec![g; nz], &zs).unwrap()
     }
@@ -180,7 +190,10 @@ mod tests {
     #[test]
     fn bad_stacks_are_errors() {
         let g = vec![Point2::origin(); 4];
-        assert!(matches!(HexMesh::from_slices(2, &[g.clone()], &[0.0]), Err(StackError::TooFewSlices(1))));
+        assert!(matches!(
+            HexMesh::from_slices(2, &[g.clone()], &[0.0]),
+            Err(StackError::TooFewSlices(1))
+        ));
         let e = HexMesh::from_slices(2, &[g.clone(), g], &[1.0, 1.0]).unwrap_err();
         assert!(e.to_string().contains("increasing"));
     }

@@ -28,7 +28,12 @@ pub struct StudyRow {
 
 /// Runs every combination on `base`'s surface and mesh options; `log` receives one line per
 /// finished combination.
-pub fn run(base: &JobSpec, with_improve: bool, repeat: usize, log: &dyn Fn(&str)) -> Result<Vec<StudyRow>, JobError> {
+pub fn run(
+    base: &JobSpec,
+    with_improve: bool,
+    repeat: usize,
+    log: &dyn Fn(&str),
+) -> Result<Vec<StudyRow>, JobError> {
     base.validate()?;
     // Fail early (and clearly) if the surface itself cannot be read.
     job::load_surface(base, Path::new("."))?;
@@ -62,9 +67,12 @@ fn run_one(spec: &JobSpec, repeat: usize) -> StudyRow {
     let mut error = None;
     for _ in 0..repeat {
         let start = Instant::now();
-        let r = job::load_surface(spec, Path::new("."))
-            .map_err(|e| e.to_string())
-            .and_then(|(s, _)| pipeline::mesh3d(&s, &spec.mesh, &MeshParams::default(), &Silent).map_err(|e| e.to_string()));
+        let r = job::load_surface(spec, Path::new(".")).map_err(|e| e.to_string()).and_then(
+            |(s, _)| {
+                pipeline::mesh3d(&s, &spec.mesh, &MeshParams::default(), &Silent)
+                    .map_err(|e| e.to_string())
+            },
+        );
         best = best.min(start.elapsed().as_secs_f64());
         match r {
             Ok(m) => quality = Some(m.quality),
@@ -88,7 +96,12 @@ fn row_summary(r: &StudyRow) -> String {
     match (&r.quality, &r.error) {
         (Some(q), _) => format!(
             "rel_length_std {:.4}  length_var {:.4}  angle_var {:.4}  min SJ {:+.3}  inverted {:>3}  {:.4} s",
-            q.rel_length_std, q.length_variance, q.angle_variance, q.min_scaled_jacobian, q.inverted_elements, r.seconds
+            q.rel_length_std,
+            q.length_variance,
+            q.angle_variance,
+            q.min_scaled_jacobian,
+            q.inverted_elements,
+            r.seconds
         ),
         (None, Some(e)) => format!("failed: {e}"),
         (None, None) => "no result".to_string(),
@@ -101,7 +114,16 @@ pub fn table(rows: &[StudyRow]) -> String {
     let _ = writeln!(
         s,
         "{:<5} {:<8} {:<8} {:>14} {:>12} {:>12} {:>10} {:>9} {:>9} {:>10}",
-        "tri", "domain", "improve", "rel_len_std", "length_var", "angle_var", "min_SJ", "inv_hex", "inv_quad", "seconds"
+        "tri",
+        "domain",
+        "improve",
+        "rel_len_std",
+        "length_var",
+        "angle_var",
+        "min_SJ",
+        "inv_hex",
+        "inv_quad",
+        "seconds"
     );
     for r in rows {
         match &r.quality {
@@ -168,13 +190,22 @@ pub fn csv(rows: &[StudyRow]) -> String {
 /// A bar chart like the seed's Fig. 1.18: per combination the relative edge-length standard
 /// deviation (red, left axis) and the time (yellow, right axis), grouped by triangulation.
 pub fn svg(rows: &[StudyRow]) -> String {
-    let (w, h, left, right, top, bottom) = (60.0 * rows.len() as f64 + 160.0, 420.0, 70.0, 90.0, 40.0, 90.0);
+    let (w, h, left, right, top, bottom) =
+        (60.0 * rows.len() as f64 + 160.0, 420.0, 70.0, 90.0, 40.0, 90.0);
     let plot_h = h - top - bottom;
-    let qmax = rows.iter().filter_map(|r| r.quality.as_ref().map(|q| q.rel_length_std)).fold(0.0f64, f64::max).max(1e-9) * 1.1;
+    let qmax = rows
+        .iter()
+        .filter_map(|r| r.quality.as_ref().map(|q| q.rel_length_std))
+        .fold(0.0f64, f64::max)
+        .max(1e-9)
+        * 1.1;
     let tmax = rows.iter().map(|r| r.seconds).fold(0.0f64, f64::max).max(1e-9) * 1.1;
     let slot = (w - left - right) / rows.len() as f64;
     let mut s = String::new();
-    let _ = writeln!(s, r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" font-family="sans-serif" font-size="11">"#);
+    let _ = writeln!(
+        s,
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" font-family="sans-serif" font-size="11">"#
+    );
     let _ = writeln!(s, r#"<rect width="100%" height="100%" fill="white"/>"#);
     let _ = writeln!(
         s,
@@ -182,14 +213,28 @@ pub fn svg(rows: &[StudyRow]) -> String {
         w / 2.0
     );
     let y0 = top + plot_h;
-    let _ = writeln!(s, r#"<line x1="{left}" y1="{y0}" x2="{}" y2="{y0}" stroke="black"/>"#, w - right);
+    let _ =
+        writeln!(s, r#"<line x1="{left}" y1="{y0}" x2="{}" y2="{y0}" stroke="black"/>"#, w - right);
     let _ = writeln!(s, r#"<line x1="{left}" y1="{top}" x2="{left}" y2="{y0}" stroke="black"/>"#);
-    let _ = writeln!(s, r#"<line x1="{0}" y1="{top}" x2="{0}" y2="{y0}" stroke="black"/>"#, w - right);
+    let _ =
+        writeln!(s, r#"<line x1="{0}" y1="{top}" x2="{0}" y2="{y0}" stroke="black"/>"#, w - right);
     for k in 0..=4 {
         let f = k as f64 / 4.0;
         let y = y0 - f * plot_h;
-        let _ = writeln!(s, r#"<text x="{}" y="{}" text-anchor="end">{:.3}</text>"#, left - 4.0, y + 4.0, f * qmax);
-        let _ = writeln!(s, r#"<text x="{}" y="{}">{:.3} s</text>"#, w - right + 4.0, y + 4.0, f * tmax);
+        let _ = writeln!(
+            s,
+            r#"<text x="{}" y="{}" text-anchor="end">{:.3}</text>"#,
+            left - 4.0,
+            y + 4.0,
+            f * qmax
+        );
+        let _ = writeln!(
+            s,
+            r#"<text x="{}" y="{}">{:.3} s</text>"#,
+            w - right + 4.0,
+            y + 4.0,
+            f * tmax
+        );
     }
     let _ = writeln!(
         s,
@@ -207,13 +252,27 @@ pub fn svg(rows: &[StudyRow]) -> String {
         let bw = slot * 0.35;
         if let Some(q) = &r.quality {
             let bh = q.rel_length_std / qmax * plot_h;
-            let _ = writeln!(s, r##"<rect x="{x}" y="{}" width="{bw}" height="{bh}" fill="#d62728"/>"##, y0 - bh);
+            let _ = writeln!(
+                s,
+                r##"<rect x="{x}" y="{}" width="{bw}" height="{bh}" fill="#d62728"/>"##,
+                y0 - bh
+            );
         } else {
             let _ = writeln!(s, r#"<text x="{x}" y="{}" fill="red">failed</text>"#, y0 - 4.0);
         }
         let th = r.seconds / tmax * plot_h;
-        let _ = writeln!(s, r##"<rect x="{}" y="{}" width="{bw}" height="{th}" fill="#f2c418"/>"##, x + bw, y0 - th);
-        let label = format!("{} {}{}", r.triangulation.name(), r.domain.name(), if r.improve { " +i" } else { "" });
+        let _ = writeln!(
+            s,
+            r##"<rect x="{}" y="{}" width="{bw}" height="{th}" fill="#f2c418"/>"##,
+            x + bw,
+            y0 - th
+        );
+        let label = format!(
+            "{} {}{}",
+            r.triangulation.name(),
+            r.domain.name(),
+            if r.improve { " +i" } else { "" }
+        );
         let _ = writeln!(
             s,
             r#"<text transform="translate({},{}) rotate(-45)" text-anchor="end">{label}</text>"#,

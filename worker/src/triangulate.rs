@@ -14,6 +14,9 @@
 //! k) and lists every vertex on the boundary with its boundary parameter t (see
 //! [`BoundaryVertex`]), which the `harmonic` stage turns into Dirichlet data.
 
+// `!(x > 0.0)` is deliberate throughout: unlike `x <= 0.0` it also rejects NaN.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use crate::boundary::BoundaryRing;
 use crate::geom::{Aabb2, Point2, orient2d, polygon_area, polygon_centroid, vertex_mean};
 pub use myomesh_proto::spec::Triangulation;
@@ -308,10 +311,8 @@ fn hull(ring: &BoundaryRing) -> Result<SliceTriangulation, TriangulateError> {
     if dt.num_vertices() != n {
         return Err(internal(ring, "duplicate boundary points"));
     }
-    let triangles = dt
-        .inner_faces()
-        .map(|f| f.vertices().map(|v| v.data().ring))
-        .collect::<Vec<[u32; 3]>>();
+    let triangles =
+        dt.inner_faces().map(|f| f.vertices().map(|v| v.data().ring)).collect::<Vec<[u32; 3]>>();
     Ok(SliceTriangulation {
         points: ring.points.clone(),
         triangles,
@@ -333,7 +334,10 @@ fn hull(ring: &BoundaryRing) -> Result<SliceTriangulation, TriangulateError> {
 /// inserted vertex moves the ring points' parameter positions and the Dirichlet data is no
 /// longer proportional to arc length; we keep ring point k at exactly t = k so that the
 /// parameter grid's boundary nodes coincide with the ring points.
-fn cdt(ring: &BoundaryRing, params: &TriangulateParams) -> Result<SliceTriangulation, TriangulateError> {
+fn cdt(
+    ring: &BoundaryRing,
+    params: &TriangulateParams,
+) -> Result<SliceTriangulation, TriangulateError> {
     let (index, z) = (ring.index, ring.z);
     let n = ring.points.len();
     let bad = |field, value| TriangulateError::InvalidParams { index, z, field, value };
@@ -495,7 +499,10 @@ fn boundary_chain(
 /// the centre moves to the area centroid of the polygon's kernel (the set from which the
 /// whole slice is visible), which lies strictly inside the kernel when that has positive
 /// area. An empty (or degenerate) kernel is [`TriangulateError::NotStarShaped`].
-fn fan(ring: &BoundaryRing, params: &TriangulateParams) -> Result<SliceTriangulation, TriangulateError> {
+fn fan(
+    ring: &BoundaryRing,
+    params: &TriangulateParams,
+) -> Result<SliceTriangulation, TriangulateError> {
     let p = &ring.points;
     let n = p.len();
     let min_area = params.fan_min_area_fraction * polygon_area(p) / n as f64;
@@ -549,3 +556,317 @@ fn kernel(p: &[Point2]) -> Option<Vec<Point2>> {
     Some(poly)
 }
 
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geom::Vector2;
+    use std::f64::consts::PI;
+
+    /// n points equidistant in arc length along the closed polygon `poly`, from poly[0].
+    fn resample(poly: &[Point2], n: usize) -> Vec<Point2> {
+        let m = poly.len();
+        let total = crate::geom::perimeter(poly);
+        let h = total / n as f64;
+        let mut out = Vec::with_capacity(n);
+        let (mut edge, mut walked) = (0usize, 0.0);
+        for k in 0..n {
+            let target = k as f64 * h;
+            loop {
+                let (a, b) = (poly[edge % m], poly[(edge + 1) % m]);
+                let len = (b - a).norm();
+                if target <= walked + len || edge + 1 >= m {
+                    out.push(a + (b - a) * ((target - walked) / len).clamp(0.0, 1.0));
+                    break;
+                }
+                walked += len;
+                edge += 1;
+            }
+        }
+        out
+    }
+
+    fn ring_of(points: Vec<Point2>) -> BoundaryRing {
+        BoundaryRing { index: 7, z: 42.0, points }
+    }
+
+    fn curve(n_fine: usize, f: impl Fn(f64) -> Point2) -> Vec<Point2> {
+        (0..n_fine).map(|k| f(2.0 * PI * k as f64 / n_fine as f64)).collect()
+    }
+
+    fn circle(n: usize) -> BoundaryRing {
+        ring_of(resample(&curve(2000, |a| Point2::new(5.0 + 10.0 * a.cos(), 10.0 * a.sin())), n))
+    }
+
+    fn ellipse(n: usize) -> BoundaryRing {
+        ring_of(resample(&curve(2000, |a| Point2::new(20.0 * a.cos(), 8.0 * a.sin())), n))
+    }
+
+    /// A bean (kidney): concave on one side, star-shaped from its centroid.
+    fn bean(n: usize) -> BoundaryRing {
+        let r = |a: f64| 10.0 * (1.0 - 0.6 * (a.sin()).max(0.0).powi(3)) * (1.0 + 0.3 * a.cos());
+        ring_of(resample(&curve(2000, |a| Point2::new(r(a) * a.cos() * 1.5, r(a) * a.sin())), n))
+    }
+
+    /// An L with arms 10 long and 2 wide: star-shaped (kernel = the corner square [0,2]²)
+    /// but not from its vertex mean.
+    fn l_shape(n: usize) -> BoundaryRing {
+        let corners = [(0.0, 0.0), (10.0, 0.0), (10.0, 2.0), (2.0, 2.0), (2.0, 10.0), (0.0, 10.0)];
+        ring_of(resample(&corners.map(|(x, y)| Point2::new(x, y)), n))
+    }
+
+    /// A five-pointed star: non-convex, star-shaped from its centre.
+    fn star(n: usize) -> BoundaryRing {
+        let v: Vec<Point2> = (0..10)
+            .map(|k| {
+                let a = PI / 2.0 + PI * k as f64 / 5.0;
+                let r = if k % 2 == 0 { 10.0 } else { 5.0 };
+                Point2::new(r * a.cos(), r * a.sin())
+            })
+            .collect();
+        ring_of(resample(&v, n))
+    }
+
+    /// A U shape: not star-shaped.
+    fn u_shape(n: usize) -> BoundaryRing {
+        let corners = [
+            (0.0, 0.0),
+            (6.0, 0.0),
+            (6.0, 6.0),
+            (4.0, 6.0),
+            (4.0, 2.0),
+            (2.0, 2.0),
+            (2.0, 6.0),
+            (0.0, 6.0),
+        ];
+        ring_of(resample(&corners.map(|(x, y)| Point2::new(x, y)), n))
+    }
+
+    fn area_sum(t: &SliceTriangulation) -> f64 {
+        let p = |v: u32| t.points[v as usize];
+        t.triangles.iter().map(|&[a, b, c]| 0.5 * orient2d(p(a), p(b), p(c))).sum()
+    }
+
+    fn min_angle_deg(a: Point2, b: Point2, c: Point2) -> f64 {
+        let ang = |p: Point2, q: Point2, r: Point2| (q - p).angle(&(r - p));
+        ang(a, b, c).min(ang(b, c, a)).min(ang(c, a, b)).to_degrees()
+    }
+
+    /// Convex hull area (monotone chain).
+    fn hull_area(p: &[Point2]) -> f64 {
+        let mut s = p.to_vec();
+        s.sort_by(|a, b| a.x.total_cmp(&b.x).then(a.y.total_cmp(&b.y)));
+        let mut h: Vec<Point2> = Vec::new();
+        for pass in 0..2 {
+            let start = h.len();
+            for &q in &s {
+                while h.len() >= start + 2 && orient2d(h[h.len() - 2], h[h.len() - 1], q) <= 0.0 {
+                    h.pop();
+                }
+                h.push(q);
+            }
+            h.pop();
+            if pass == 0 {
+                s.reverse();
+            }
+        }
+        polygon_area(&h)
+    }
+
+    fn shapes() -> Vec<(&'static str, BoundaryRing)> {
+        vec![
+            ("circle", circle(64)),
+            ("ellipse", ellipse(80)),
+            ("bean", bean(90)),
+            ("L", l_shape(96)),
+            ("star", star(100)),
+        ]
+    }
+
+    #[test]
+    fn cdt_quality_boundary_and_area() {
+        let params = TriangulateParams::default();
+        for (name, ring) in shapes() {
+            let t = triangulate(&ring, Triangulation::Cdt, &params).unwrap();
+            t.sanity_check_against(&ring).unwrap();
+            let area = polygon_area(&ring.points);
+            assert!((area_sum(&t) - area).abs() < 1e-9 * area, "{name}: area");
+            let bbox = Aabb2::of(&ring.points);
+            let max_area = bbox.width() * bbox.height() / params.max_area_factor;
+            let diam = bbox.diagonal();
+            let p = |v: u32| t.points[v as usize];
+            let mut worst = 180.0f64;
+            for &[a, b, c] in &t.triangles {
+                assert!(
+                    0.5 * orient2d(p(a), p(b), p(c)) <= max_area * (1.0 + 1e-9),
+                    "{name}: area"
+                );
+                worst = worst.min(min_angle_deg(p(a), p(b), p(c)));
+            }
+            assert!(worst >= 20.0 - 1e-6, "{name}: min angle {worst}");
+            // Boundary vertices: t consistent with position; every ring point at t = k.
+            assert!(t.boundary.len() >= ring.points.len());
+            for b in &t.boundary {
+                let e = (ring.at(b.t) - t.points[b.vertex as usize]).norm();
+                assert!(e <= 1e-9 * diam, "{name}: boundary vertex {b:?} off by {e}");
+            }
+            // Vertices that are not on the boundary are strictly inside (no vertex lost).
+            let on_boundary = t.boundary.len();
+            assert!(t.points.len() > on_boundary, "{name}: no interior vertices");
+        }
+    }
+
+    #[test]
+    fn cdt_splits_long_boundary_edges() {
+        // A coarse ring (12 points on a circle) forces refinement to split boundary edges.
+        let ring = circle(12);
+        let t = triangulate(&ring, Triangulation::Cdt, &TriangulateParams::default()).unwrap();
+        t.sanity_check_against(&ring).unwrap();
+        let added: Vec<_> = t.boundary.iter().filter(|b| b.vertex as usize >= 12).collect();
+        assert!(!added.is_empty());
+        for b in added {
+            assert!(b.t.fract() > 0.0);
+            assert!((ring.at(b.t) - t.points[b.vertex as usize]).norm() < 1e-12 * 20.0);
+        }
+        // Vertex order: ring, then added boundary vertices, then interior ones, so the
+        // boundary vertices are exactly 0..boundary.len().
+        for b in &t.boundary {
+            assert!((b.vertex as usize) < t.boundary.len());
+        }
+    }
+
+    #[test]
+    fn cdt_budget_is_checked_and_deterministic() {
+        let ring = ellipse(80);
+        let p = TriangulateParams { max_additional_vertices: 10, ..TriangulateParams::default() };
+        assert_eq!(
+            triangulate(&ring, Triangulation::Cdt, &p),
+            Err(TriangulateError::RefinementIncomplete { index: 7, z: 42.0, budget: 10 })
+        );
+        let p = TriangulateParams::default();
+        let a = triangulate(&ring, Triangulation::Cdt, &p).unwrap();
+        let b = triangulate(&ring, Triangulation::Cdt, &p).unwrap();
+        assert_eq!(a, b);
+    }
+
+    #[test]
+    fn hull_triangulates_the_convex_hull() {
+        for (name, ring) in shapes() {
+            let t = triangulate(&ring, Triangulation::Hull, &TriangulateParams::default()).unwrap();
+            t.sanity_check_against(&ring).unwrap();
+            assert_eq!(t.points.len(), ring.points.len(), "{name}: no added vertices");
+            assert_eq!(t.boundary.len(), ring.points.len());
+            let h = hull_area(&ring.points);
+            assert!((area_sum(&t) - h).abs() < 1e-9 * h, "{name}: {} vs {h}", area_sum(&t));
+        }
+        // On a concave slice the hull is larger than the slice.
+        let ring = bean(90);
+        assert!(hull_area(&ring.points) > polygon_area(&ring.points) * 1.01);
+    }
+
+    #[test]
+    fn fan_centre_rules() {
+        for (name, ring) in shapes() {
+            let t = triangulate(&ring, Triangulation::Fan, &TriangulateParams::default()).unwrap();
+            t.sanity_check_against(&ring).unwrap();
+            let n = ring.points.len();
+            assert_eq!((t.points.len(), t.triangles.len()), (n + 1, n), "{name}");
+            let area = polygon_area(&ring.points);
+            assert!((area_sum(&t) - area).abs() < 1e-9 * area, "{name}");
+        }
+        // Circle: the centre is the vertex mean (seed rule).
+        let ring = circle(64);
+        let t = triangulate(&ring, Triangulation::Fan, &TriangulateParams::default()).unwrap();
+        assert_eq!(t.points[64], vertex_mean(&ring.points));
+        // L: the vertex mean is outside the kernel, the centre moves into [0,2]².
+        let ring = l_shape(96);
+        assert!(vertex_mean(&ring.points).x > 2.0);
+        let t = triangulate(&ring, Triangulation::Fan, &TriangulateParams::default()).unwrap();
+        let c = t.points[96];
+        assert!(c.x > 0.0 && c.x < 2.0 && c.y > 0.0 && c.y < 2.0, "{c:?}");
+        assert!((c - Point2::new(1.0, 1.0)).norm() < 1e-9);
+    }
+
+    #[test]
+    fn fan_rejects_a_non_star_shaped_slice() {
+        let err = triangulate(&u_shape(80), Triangulation::Fan, &TriangulateParams::default());
+        assert_eq!(err, Err(TriangulateError::NotStarShaped { index: 7, z: 42.0 }));
+        assert!(err.unwrap_err().to_string().contains("--triangulation cdt"));
+        // The CDT handles it.
+        let t =
+            triangulate(&u_shape(80), Triangulation::Cdt, &TriangulateParams::default()).unwrap();
+        assert!((area_sum(&t) - 28.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn invalid_rings_are_errors() {
+        let p = TriangulateParams::default();
+        let tri = |pts: Vec<(f64, f64)>| {
+            let ring = ring_of(pts.into_iter().map(|(x, y)| Point2::new(x, y)).collect());
+            let mut r = Vec::new();
+            for m in Triangulation::ALL {
+                r.push(triangulate(&ring, m, &p).err());
+            }
+            r
+        };
+        let all = |r: Vec<Option<TriangulateError>>, f: fn(&TriangulateError) -> bool| {
+            r.iter().all(|e| e.as_ref().is_some_and(f))
+        };
+        use TriangulateError as E;
+        assert!(all(tri(vec![(0.0, 0.0), (1.0, 0.0)]), |e| matches!(
+            e,
+            E::TooFewPoints { count: 2, .. }
+        )));
+        assert!(all(tri(vec![(0.0, 0.0), (1.0, f64::NAN), (0.0, 1.0)]), |e| matches!(
+            e,
+            E::NonFinite { point: 1, .. }
+        )));
+        assert!(all(tri(vec![(0.0, 0.0), (0.0, 1.0), (1.0, 0.0)]), |e| matches!(
+            e,
+            E::NotCounterClockwise { .. }
+        )));
+        assert!(all(tri(vec![(0.0, 0.0), (1.0, 0.0), (1.0, 0.0), (0.0, 1.0)]), |e| matches!(
+            e,
+            E::DegenerateEdge { edge: 1, .. }
+        )));
+        // Bow tie.
+        let bow = vec![(0.0, 0.0), (1.0, 1.0), (1.0, 0.0), (0.0, 1.0)];
+        assert!(all(tri(bow), |e| matches!(e, E::SelfIntersecting { edge_a: 0, edge_b: 2, .. })));
+        // A vertex touching a non-adjacent edge.
+        let touch = vec![(0.0, 0.0), (4.0, 0.0), (4.0, 4.0), (2.0, 0.0), (0.0, 4.0)];
+        assert!(all(tri(touch), |e| matches!(e, E::SelfIntersecting { .. })));
+        // A spike folding back on itself.
+        let fold = vec![(0.0, 0.0), (4.0, 0.0), (4.0, 4.0), (4.0, 2.0), (0.0, 4.0)];
+        assert!(all(tri(fold), |e| matches!(e, E::SelfIntersecting { .. })));
+        // The error names the slice.
+        let e = tri(vec![(0.0, 0.0), (1.0, 0.0)]).remove(0).unwrap();
+        assert!(e.to_string().contains("slice 7") && e.to_string().contains("z = 42"));
+        // Bad parameters.
+        let ring = circle(16);
+        let bad = TriangulateParams { min_angle_deg: 70.0, ..p.clone() };
+        assert!(matches!(
+            triangulate(&ring, Triangulation::Cdt, &bad),
+            Err(E::InvalidParams { .. })
+        ));
+    }
+
+    #[test]
+    fn triangle_ring_and_large_rings() {
+        let ring =
+            ring_of(vec![Point2::new(0.0, 0.0), Point2::new(1.0, 0.0), Point2::new(0.0, 1.0)]);
+        for m in Triangulation::ALL {
+            triangulate(&ring, m, &TriangulateParams::default())
+                .unwrap()
+                .sanity_check_against(&ring)
+                .unwrap();
+        }
+        // Far from the origin, many points.
+        let pts = curve(3000, |a| Point2::new(1e4 + 30.0 * a.cos(), -2e4 + 20.0 * a.sin()));
+        let ring = ring_of(pts.iter().map(|p| p + Vector2::new(0.0, 0.0)).collect());
+        for m in Triangulation::ALL {
+            triangulate(&ring, m, &TriangulateParams::default())
+                .unwrap()
+                .sanity_check_against(&ring)
+                .unwrap();
+        }
+    }
+}

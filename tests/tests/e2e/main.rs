@@ -1,1 +1,3 @@
+//! End-to-end tests: whole jobs on real and generated data, results read back independently.
 
+mod mesh_pipeline;

@@ -1,0 +1,16 @@
+#!/usr/bin/env bash
+# Installs the system packages myomesh builds against (Open MPI, libclang) on Debian/Ubuntu.
+# Does nothing when they are already there. Needs root (or sudo).
+set -euo pipefail
+pkgs=(libopenmpi-dev openmpi-bin libclang-dev)
+missing=()
+for p in "${pkgs[@]}"; do
+  dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p")
+done
+[ ${#missing[@]} -eq 0 ] && exit 0
+sudo=""
+[ "$(id -u)" -eq 0 ] || sudo="sudo"
+echo "installing ${missing[*]}" >&2
+$sudo apt-get update -qq
+# --no-install-recommends: without it libclang-dev pulls 32-bit libc and upgrades libc6.
+DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
