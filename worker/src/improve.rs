@@ -24,6 +24,14 @@ use crate::geom::{Point2, Vector2, orient2d};
 pub struct ImproveParams {
     /// Laplacian smoothing sweeps (seed 1.5.2: 20).
     pub smoothing_sweeps: usize,
+    /// Sweeps of the shape optimization that follows the smoothing (0 = the seed's
+    /// improvement alone).
+    pub shape_sweeps: usize,
+    /// Weight of the edge-length term against the angle term in the shape optimization.
+    pub length_weight: f64,
+    /// Smoothing and shape moves may not make a quad corner's angle sine fall below this
+    /// (unless it already was below; then it may not decrease): sin 10°.
+    pub min_corner_sine: f64,
     /// Random deflections tried per node (seed 1.5.2: 200).
     pub max_tries: usize,
     /// First deflection length relative to the mean length of the node's adjacent edges.
@@ -38,10 +46,15 @@ pub struct ImproveParams {
 
 impl Default for ImproveParams {
     fn default() -> Self {
-        // 0.01 · 1.03^199 ≈ 3.6 edge lengths: the last tries can move a node across a
+        // Shape weights measured on the biceps (43 slices, 11 × 11, fan + circle 2): w = 6
+        // balances lengths and angles (w = 4: angle var 0.201, length var 0.021; w = 12: 0.243,
+        // 0.011). 0.01 · 1.03^199 ≈ 3.6 edge lengths: the last tries can move a node across a
         // neighbouring element, enough to unfold any local tangle.
         ImproveParams {
             smoothing_sweeps: 20,
+            shape_sweeps: 10,
+            length_weight: 6.0,
+            min_corner_sine: 0.173_648_177_666_930_35,
             max_tries: 200,
             initial_deflection: 0.01,
             growth: 1.03,
@@ -65,7 +78,9 @@ pub struct ImproveInfo {
 /// Untangles (if needed) and then smooths the grid in place.
 pub fn improve(points: &mut [Point2], n: usize, params: &ImproveParams) -> ImproveInfo {
     let mut info = untangle(points, n, params);
-    info.rejected_smoothing_moves = smooth(points, n, params.smoothing_sweeps);
+    info.rejected_smoothing_moves =
+        smooth(points, n, params.smoothing_sweeps, params.min_corner_sine);
+    optimize_shape(points, n, params);
     info.remaining_invalid = count_invalid(points, n);
     info
 }
@@ -107,6 +122,28 @@ fn score_around(points: &[Point2], n: usize, i: usize, j: usize) -> u32 {
 
 fn all_convex_around(points: &[Point2], n: usize, i: usize, j: usize) -> bool {
     quads_around(n, i, j).all(|(qi, qj)| quad_score(points, n, qi, qj) == 4)
+}
+
+/// Smallest sine of a corner angle over the quads around node (i, j) (negative: reflex).
+fn min_corner_sine_around(points: &[Point2], n: usize, i: usize, j: usize) -> f64 {
+    let mut m = f64::INFINITY;
+    for (qi, qj) in quads_around(n, i, j) {
+        let c = quad_corners(points, n, qi, qj);
+        for k in 0..4 {
+            let (a, b, d) = (c[k], c[(k + 1) % 4], c[(k + 2) % 4]);
+            let (u, v) = (a - b, d - b);
+            let l = u.norm() * v.norm();
+            m = m.min(if l > 0.0 { crate::geom::cross2(v, u) / l } else { -1.0 });
+        }
+    }
+    m
+}
+
+/// Whether a move of node (i, j) keeps its quads acceptable: strictly convex, and no corner
+/// sharper or flatter than `floor` unless it already was (then it may not get worse).
+fn keeps_shape(points: &[Point2], n: usize, i: usize, j: usize, before: f64, floor: f64) -> bool {
+    let after = min_corner_sine_around(points, n, i, j);
+    after > 0.0 && after >= before.min(floor)
 }
 
 /// Mean length of the edges from interior node (i, j) to its four direct neighbours.
@@ -183,7 +220,7 @@ fn deflect(
 }
 
 /// Gauss–Seidel Laplacian smoothing; returns the number of rejected moves.
-fn smooth(points: &mut [Point2], n: usize, sweeps: usize) -> usize {
+fn smooth(points: &mut [Point2], n: usize, sweeps: usize, floor: f64) -> usize {
     let mut rejected = 0;
     for _ in 0..sweeps {
         for j in 1..n - 1 {
@@ -200,9 +237,9 @@ fn smooth(points: &mut [Point2], n: usize, sweeps: usize) -> usize {
                     }
                 }
                 let old = points[k];
-                let was_valid = all_convex_around(points, n, i, j);
+                let before = min_corner_sine_around(points, n, i, j);
                 points[k] = Point2::from(c / 12.0);
-                if was_valid && !all_convex_around(points, n, i, j) {
+                if before > 0.0 && !keeps_shape(points, n, i, j, before, floor) {
                     points[k] = old;
                     rejected += 1;
                 }
@@ -210,6 +247,113 @@ fn smooth(points: &mut [Point2], n: usize, sweeps: usize) -> usize {
         }
     }
     rejected
+}
+
+/// Shape optimization: every interior node in turn moves (compass search, convexity kept) to
+/// lower the local energy Σ (θ − π/2)² + w·Σ (ℓ/h − 1)² over the angles θ at the node and the
+/// neighbour angles formed with its edges, and the lengths ℓ of its four edges, h the slice's
+/// mean edge length. This targets exactly what the quality measures count (reference §3.11b)
+/// and, unlike Laplacian smoothing, opens the near-180° angles of the circle-2 layers.
+fn optimize_shape(points: &mut [Point2], n: usize, params: &ImproveParams) {
+    if params.shape_sweeps == 0 || n < 3 {
+        return;
+    }
+    let h = mean_edge_length(points, n);
+    if h <= 0.0 {
+        return;
+    }
+    for _ in 0..params.shape_sweeps {
+        for j in 1..n - 1 {
+            for i in 1..n - 1 {
+                let k = j * n + i;
+                let mut best = local_energy(points, n, i, j, h, params.length_weight);
+                let before = min_corner_sine_around(points, n, i, j);
+                let mut step = 0.05 * h;
+                for _ in 0..8 {
+                    let mut moved = false;
+                    for d in [
+                        Vector2::new(step, 0.0),
+                        Vector2::new(-step, 0.0),
+                        Vector2::new(0.0, step),
+                        Vector2::new(0.0, -step),
+                    ] {
+                        let old = points[k];
+                        points[k] = old + d;
+                        let e = local_energy(points, n, i, j, h, params.length_weight);
+                        if e < best && keeps_shape(points, n, i, j, before, params.min_corner_sine)
+                        {
+                            best = e;
+                            moved = true;
+                        } else {
+                            points[k] = old;
+                        }
+                    }
+                    if !moved {
+                        step *= 0.5;
+                    }
+                }
+            }
+        }
+    }
+}
+
+fn mean_edge_length(points: &[Point2], n: usize) -> f64 {
+    let mut s = 0.0;
+    for j in 0..n {
+        for i in 0..n - 1 {
+            s += (points[j * n + i + 1] - points[j * n + i]).norm()
+                + (points[(i + 1) * n + j] - points[i * n + j]).norm();
+        }
+    }
+    s / (2 * n * (n - 1)) as f64
+}
+
+/// The angle at node (i, j) between the edges to (i+a.0, j+a.1) and (i+b.0, j+b.1), if both exist.
+fn angle(
+    points: &[Point2],
+    n: usize,
+    i: usize,
+    j: usize,
+    a: (isize, isize),
+    b: (isize, isize),
+) -> Option<f64> {
+    let at = |d: (isize, isize)| {
+        let (x, y) = (i as isize + d.0, j as isize + d.1);
+        (x >= 0 && y >= 0 && (x as usize) < n && (y as usize) < n)
+            .then(|| points[y as usize * n + x as usize])
+    };
+    let p = points[j * n + i];
+    let (u, v) = (at(a)? - p, at(b)? - p);
+    let d = u.norm() * v.norm();
+    Some(if d > 0.0 { (u.dot(&v) / d).clamp(-1.0, 1.0).acos() } else { 0.0 })
+}
+
+const PAIRS: [((isize, isize), (isize, isize)); 4] =
+    [((1, 0), (0, 1)), ((0, 1), (-1, 0)), ((-1, 0), (0, -1)), ((0, -1), (1, 0))];
+
+fn local_energy(points: &[Point2], n: usize, i: usize, j: usize, h: f64, w: f64) -> f64 {
+    let right = std::f64::consts::FRAC_PI_2;
+    let mut e = 0.0;
+    for (a, b) in PAIRS {
+        if let Some(t) = angle(points, n, i, j, a, b) {
+            e += (t - right).powi(2);
+        }
+    }
+    // Neighbour q = p + d: its two angles that use the edge back to p (direction −d).
+    for d in [(1isize, 0isize), (-1, 0), (0, 1), (0, -1)] {
+        let (qi, qj) = ((i as isize + d.0) as usize, (j as isize + d.1) as usize);
+        let back = (-d.0, -d.1);
+        for (a, b) in PAIRS {
+            if a == back || b == back {
+                if let Some(t) = angle(points, n, qi, qj, a, b) {
+                    e += (t - right).powi(2);
+                }
+            }
+        }
+        let l = (points[qj * n + qi] - points[j * n + i]).norm();
+        e += w * (l / h - 1.0).powi(2);
+    }
+    e
 }
 
 #[cfg(test)]

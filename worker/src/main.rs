@@ -214,7 +214,7 @@ impl Progress for Display {
         let mut err = std::io::stderr().lock();
         if self.tty {
             let width = 30;
-            let filled = if total == 0 { width } else { done * width / total };
+            let filled = (done * width).checked_div(total).unwrap_or(width);
             let bar: String = (0..width).map(|k| if k < filled { '#' } else { '.' }).collect();
             let _ = write!(err, "\r{:>8} [{bar}] {done}/{total}  {t:6.2} s", stage.name());
             if done == total {

@@ -26,6 +26,7 @@ use std::time::Instant;
 pub struct MeshParams {
     pub triangulate: TriangulateParams,
     pub harmonic: HarmonicParams,
+    pub fan_centre: harmonic::FanCentreParams,
     pub quadrangulate: QuadParams,
     pub improve: ImproveParams,
 }
@@ -62,7 +63,8 @@ pub enum MeshError {
     Slice(#[from] rings::SliceError),
     #[error(transparent)]
     Boundary(#[from] boundary::BoundaryError),
-    #[error("slice {index} at z = {z}: {source}")]
+    /// The triangulation error names the slice itself.
+    #[error("{source}")]
     Triangulate { index: usize, z: f64, source: triangulate::TriangulateError },
     #[error("slice {index} at z = {z}: {source}")]
     Harmonic { index: usize, z: f64, source: harmonic::HarmonicError },
@@ -249,8 +251,13 @@ fn mesh_slice(ring: &BoundaryRing, p: &SliceParams) -> Result<SliceGrid, MeshErr
     let (index, z) = (ring.index, ring.z);
     let tri = triangulate::triangulate(ring, p.method, &p.params.triangulate)
         .map_err(|source| MeshError::Triangulate { index, z, source })?;
-    let map = harmonic::solve(&tri, p.domain, &p.params.harmonic)
-        .map_err(|source| MeshError::Harmonic { index, z, source })?;
+    let map = if p.method == Triangulation::Fan {
+        harmonic::solve_centred_fan(&tri, p.domain, &p.params.harmonic, &p.params.fan_centre)
+            .map(|(_, m)| m)
+    } else {
+        harmonic::solve(&tri, p.domain, &p.params.harmonic)
+    }
+    .map_err(|source| MeshError::Harmonic { index, z, source })?;
     let (grid, info) =
         quadrangulate::quadrangulate(ring, &map, p.domain, p.n, &p.params.quadrangulate)
             .map_err(|source| MeshError::Quadrangulate { index, z, source })?;

@@ -191,7 +191,7 @@ mod tests {
     fn bad_stacks_are_errors() {
         let g = vec![Point2::origin(); 4];
         assert!(matches!(
-            HexMesh::from_slices(2, &[g.clone()], &[0.0]),
+            HexMesh::from_slices(2, std::slice::from_ref(&g), &[0.0]),
             Err(StackError::TooFewSlices(1))
         ));
         let e = HexMesh::from_slices(2, &[g.clone(), g], &[1.0, 1.0]).unwrap_err();
