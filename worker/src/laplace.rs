@@ -1,0 +1,1 @@
+//! Stage `laplace` (skeleton: being implemented).

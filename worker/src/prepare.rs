@@ -1,0 +1,1 @@
+//! Stage `prepare` (skeleton: being implemented).

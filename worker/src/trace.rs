@@ -1,0 +1,1 @@
+//! Stage `trace` (skeleton: being implemented).
