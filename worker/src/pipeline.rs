@@ -116,11 +116,19 @@ pub fn mesh3d(
     let boundary = boundary::sample(&ring_list, &bparams)?;
     timer.lap("boundary");
 
+    if spec.improve && spec.domain == Domain::Circle1 {
+        warnings.push(
+            "improvement skipped: the polar grid (circle1) has a collapsed centre and a seam \
+             column, which the index-space improvement would tangle"
+                .to_string(),
+        );
+    }
     let slice_params = SliceParams {
         method: spec.triangulation,
         domain: spec.domain,
         n: spec.grid,
-        improve: spec.improve.then(|| ImproveParams { seed: spec.seed, ..params.improve.clone() }),
+        improve: (spec.improve && spec.domain != Domain::Circle1)
+            .then(|| ImproveParams { seed: spec.seed, ..params.improve.clone() }),
         params,
     };
     let slices = mesh_slices(&boundary, &slice_params, progress)?;
