@@ -32,3 +32,4 @@ pub mod pipeline;
 pub mod job;
 pub mod synth;
 pub mod study;
+pub mod bench;

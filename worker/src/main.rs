@@ -73,6 +73,15 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Time the pipeline's workloads and print the figures (fastest, median, slowest).
+    Bench {
+        /// The surface for the mesher benchmark.
+        #[arg(long)]
+        surface: PathBuf,
+        /// Runs per workload.
+        #[arg(long, default_value_t = 10)]
+        repeat: usize,
+    },
     /// Generate a muscle surface, mesh it and print where the results are.
     Demo {
         /// Synthetic shape: fusiform, elliptic, concave, tilted or grooved.
@@ -270,6 +279,12 @@ fn run(cli: &Cli) -> Result<()> {
             myomesh_proto::atomic::write_file(&svg, study::svg(&rows).as_bytes())?;
             println!("{}", study::table(&rows));
             println!("wrote {} and {}", csv.display(), svg.display());
+        }
+        Command::Bench { surface, repeat } => {
+            let spec = JobSpec::new(surface.to_string_lossy());
+            job::load_surface(&spec, Path::new("."))?;
+            let rows = myomesh_worker::bench::mesher(&spec, *repeat);
+            println!("{}", myomesh_worker::bench::table(&rows));
         }
         Command::Demo { shape, out } => demo(cli.quiet, shape, out, &display)?,
         Command::Synth { shape, around, along, out } => {

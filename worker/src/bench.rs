@@ -1,0 +1,102 @@
+//! Benchmarks that print the figures the README quotes: `myomesh-worker bench`.
+//!
+//! Each benchmark runs its workload `repeat` times and reports the fastest, the median and the
+//! slowest wall time, so a number can be reproduced with one command on any machine.
+
+use crate::job;
+use crate::pipeline::{self, MeshParams};
+use crate::progress::Silent;
+use myomesh_proto::spec::JobSpec;
+use std::path::Path;
+use std::time::Instant;
+
+/// Timing of one workload.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BenchRow {
+    pub name: String,
+    pub min: f64,
+    pub median: f64,
+    pub max: f64,
+    /// What the workload produced, for the reader to check it did the real work.
+    pub note: String,
+}
+
+/// Times `f` `repeat` times.
+pub fn time<T>(
+    name: &str,
+    repeat: usize,
+    mut f: impl FnMut() -> T,
+    note: impl Fn(&T) -> String,
+) -> BenchRow {
+    let mut times = Vec::with_capacity(repeat);
+    let mut last = None;
+    for _ in 0..repeat.max(1) {
+        let start = Instant::now();
+        let r = f();
+        times.push(start.elapsed().as_secs_f64());
+        last = Some(r);
+    }
+    times.sort_by(f64::total_cmp);
+    let note = last.as_ref().map(&note).unwrap_or_default();
+    BenchRow {
+        name: name.to_string(),
+        min: times[0],
+        median: times[times.len() / 2],
+        max: times[times.len() - 1],
+        note,
+    }
+}
+
+/// The serial mesher on `spec`'s surface: STL read, slicing and meshing, in memory, with and
+/// without improvement.
+pub fn mesher(spec: &JobSpec, repeat: usize) -> Vec<BenchRow> {
+    let mut rows = Vec::new();
+    for improve in [false, true] {
+        let mut s = spec.clone();
+        s.mesh.improve = improve;
+        let name = format!(
+            "mesh3d {} + {}{} ({} slices, {}×{})",
+            s.mesh.triangulation,
+            s.mesh.domain,
+            if improve { " improved" } else { "" },
+            s.mesh.slices,
+            s.mesh.grid,
+            s.mesh.grid
+        );
+        rows.push(time(
+            &name,
+            repeat,
+            || {
+                job::load_surface(&s, Path::new(".")).map_err(|e| e.to_string()).and_then(
+                    |(surf, _)| {
+                        pipeline::mesh3d(&surf, &s.mesh, &MeshParams::default(), &Silent)
+                            .map_err(|e| e.to_string())
+                    },
+                )
+            },
+            |r| match r {
+                Ok(m) => format!(
+                    "rel_length_std {:.4}, inverted {}",
+                    m.quality.rel_length_std, m.quality.inverted_elements
+                ),
+                Err(e) => format!("failed: {e}"),
+            },
+        ));
+    }
+    rows
+}
+
+/// The rows as an aligned table.
+pub fn table(rows: &[BenchRow]) -> String {
+    let mut s = format!(
+        "{:<58} {:>10} {:>10} {:>10}  {}\n",
+        "benchmark", "min [s]", "median", "max", "result"
+    );
+    for r in rows {
+        s.push_str(&format!(
+            "{:<58} {:>10.4} {:>10.4} {:>10.4}  {}\n",
+            r.name, r.min, r.median, r.max, r.note
+        ));
+    }
+    s
+}
