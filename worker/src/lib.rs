@@ -26,6 +26,7 @@ pub mod improve;
 pub mod stack;
 pub mod laplace;
 pub mod trace;
+pub mod fibers;
 pub mod quality;
 pub mod output;
 pub mod pipeline;

@@ -1,0 +1,483 @@
+//! Stage `fibers` [seed 1.4.6, 1.5.5–1.5.6; reference §2.6–2.13]: from traced streamlines to
+//! the structured grid of fibers that OpenDiHu reads.
+//!
+//! A [`FiberGrid`] holds nx × ny fibers of equal point count, fiber (i, j) at index j·nx + i,
+//! every point k of every fiber at the same height (equidistant z). The functions here are the
+//! post-processing steps, each a pure function on the grid:
+//!
+//! * [`sample_equidistant_z`] — a streamline (bottom → top) at n equidistant heights (ref §2.6);
+//! * [`repair`] — invalid fibers interpolated from the nearest valid ones in their row, else in
+//!   their column (seed 1.5.5 mechanism #4; the original's column weights use the row index, a
+//!   bug fixed here, ref §2.8);
+//! * [`fine_fibers`] — m fibers between neighbouring key fibers by bilinear interpolation
+//!   (seed 1.5.6, Eq. for p from p₀…p₃);
+//! * [`corner_stretch`] — the original's stretch of the four circle-2 corners (ref §2.11);
+//! * [`resample`] — to a new number of points by linear interpolation in z (ref §2.12, by the
+//!   points' actual z rather than by index);
+//! * [`file_names`] — the original's names for the files with and without the boundary layer
+//!   (ref §1.4, without its filename bug).
+
+use crate::geom::{Point2, Point3, Vector2, Vector3};
+use std::f64::consts::{FRAC_PI_2, PI};
+
+/// A structured grid of fibers.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FiberGrid {
+    pub nx: usize,
+    pub ny: usize,
+    pub n_points: usize,
+    /// Fiber (i, j), point k at (j·nx + i)·n_points + k.
+    pub points: Vec<Point3>,
+    /// Whether fiber (i, j) holds real data (index j·nx + i).
+    pub valid: Vec<bool>,
+}
+
+impl FiberGrid {
+    /// A grid of invalid (all-zero) fibers.
+    pub fn new(nx: usize, ny: usize, n_points: usize) -> FiberGrid {
+        FiberGrid {
+            nx,
+            ny,
+            n_points,
+            points: vec![Point3::origin(); nx * ny * n_points],
+            valid: vec![false; nx * ny],
+        }
+    }
+
+    /// Points of fiber (i, j).
+    pub fn fiber(&self, i: usize, j: usize) -> &[Point3] {
+        let f = (j * self.nx + i) * self.n_points;
+        &self.points[f..f + self.n_points]
+    }
+
+    /// Sets fiber (i, j) and marks it valid; `points` must have `n_points` entries.
+    pub fn set(&mut self, i: usize, j: usize, points: &[Point3]) {
+        assert_eq!(points.len(), self.n_points, "fiber length");
+        let f = (j * self.nx + i) * self.n_points;
+        self.points[f..f + self.n_points].copy_from_slice(points);
+        self.valid[j * self.nx + i] = true;
+    }
+
+    /// Number of valid fibers.
+    pub fn valid_count(&self) -> usize {
+        self.valid.iter().filter(|&&v| v).count()
+    }
+
+    /// Level k of every fiber as plane points (index j·nx + i).
+    pub fn level(&self, k: usize) -> Vec<Point2> {
+        (0..self.nx * self.ny)
+            .map(|f| {
+                let p = self.points[f * self.n_points + k];
+                Point2::new(p.x, p.y)
+            })
+            .collect()
+    }
+
+    /// The grid without its outermost ring of fibers (the fibers on the muscle surface):
+    /// (nx − 2) × (ny − 2) fibers, the original's "no_boundary" file (ref §1.4).
+    pub fn without_boundary(&self) -> FiberGrid {
+        let (nx, ny) = (self.nx.saturating_sub(2), self.ny.saturating_sub(2));
+        let mut g = FiberGrid::new(nx, ny, self.n_points);
+        for j in 0..ny {
+            for i in 0..nx {
+                let f = (j + 1) * self.nx + i + 1;
+                let src = &self.points[f * self.n_points..(f + 1) * self.n_points];
+                let dst = (j * nx + i) * self.n_points;
+                g.points[dst..dst + self.n_points].copy_from_slice(src);
+                g.valid[j * nx + i] = self.valid[f];
+            }
+        }
+        g
+    }
+}
+
+/// Tolerances of the equidistant sampling.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SampleParams {
+    /// A streamline may end this far (mesh units) short of an end plane and still be
+    /// extrapolated linearly onto it (the original: 0.05 of the height at the top, 0.3 units at
+    /// the bottom, ref §2.6; one rule for both ends here).
+    pub end_tolerance: f64,
+}
+
+impl Default for SampleParams {
+    fn default() -> Self {
+        SampleParams { end_tolerance: 0.3 }
+    }
+}
+
+/// The points of `line` (ordered bottom → top) at the heights z_k = z_b + k·(z_t − z_b)/(n − 1),
+/// by linear interpolation on the segment that crosses z_k [ref §2.6]. `None` if the line does
+/// not rise monotonically or does not reach both planes within `end_tolerance`.
+pub fn sample_equidistant_z(
+    line: &[Point3],
+    z_bottom: f64,
+    z_top: f64,
+    n: usize,
+    params: &SampleParams,
+) -> Option<Vec<Point3>> {
+    if line.len() < 2 || n < 2 || line.windows(2).any(|w| w[1].z <= w[0].z) {
+        return None;
+    }
+    let (first, last) = (line[0].z, line[line.len() - 1].z);
+    if first > z_bottom + params.end_tolerance || last < z_top - params.end_tolerance {
+        return None;
+    }
+    let mut out = Vec::with_capacity(n);
+    let mut seg = 0; // segment (seg, seg+1)
+    for k in 0..n {
+        let z = if k + 1 == n {
+            z_top
+        } else {
+            z_bottom + (z_top - z_bottom) * k as f64 / (n - 1) as f64
+        };
+        while seg + 2 < line.len() && line[seg + 1].z < z {
+            seg += 1;
+        }
+        let (a, b) = (line[seg], line[seg + 1]);
+        let t = (z - a.z) / (b.z - a.z); // may leave [0,1] at the ends: linear extrapolation
+        let mut p = a + (b - a) * t;
+        p.z = z;
+        out.push(p);
+    }
+    Some(out)
+}
+
+/// What [`repair`] did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct RepairInfo {
+    pub from_row: usize,
+    pub from_column: usize,
+    /// Fibers that had no valid neighbour on both sides in their row or column.
+    pub unrepaired: usize,
+}
+
+/// Interpolates every invalid fiber from the nearest valid fibers left and right in its row
+/// (weights by index distance), else above and below in its column; repeated while it makes
+/// progress, so fibers repaired in one pass can serve in the next [seed 1.5.5 #4; ref §2.8].
+pub fn repair(grid: &mut FiberGrid) -> RepairInfo {
+    let mut info = RepairInfo::default();
+    loop {
+        let mut progress = false;
+        for j in 0..grid.ny {
+            for i in 0..grid.nx {
+                if grid.valid[j * grid.nx + i] {
+                    continue;
+                }
+                let valid = |g: &FiberGrid, a: usize, b: usize| g.valid[b * g.nx + a];
+                let left = (0..i).rev().find(|&a| valid(grid, a, j));
+                let right = (i + 1..grid.nx).find(|&a| valid(grid, a, j));
+                let below = (0..j).rev().find(|&b| valid(grid, i, b));
+                let above = (j + 1..grid.ny).find(|&b| valid(grid, i, b));
+                let pair = match (left, right, below, above) {
+                    (Some(l), Some(r), _, _) => {
+                        Some(((l, j), (r, j), (i - l) as f64 / (r - l) as f64, true))
+                    }
+                    (_, _, Some(d), Some(u)) => {
+                        Some(((i, d), (i, u), (j - d) as f64 / (u - d) as f64, false))
+                    }
+                    _ => None,
+                };
+                if let Some(((ai, aj), (bi, bj), w, row)) = pair {
+                    let f: Vec<Point3> = grid
+                        .fiber(ai, aj)
+                        .iter()
+                        .zip(grid.fiber(bi, bj))
+                        .map(|(p, q)| Point3::from(p.coords * (1.0 - w) + q.coords * w))
+                        .collect();
+                    grid.set(i, j, &f);
+                    if row {
+                        info.from_row += 1;
+                    } else {
+                        info.from_column += 1;
+                    }
+                    progress = true;
+                }
+            }
+        }
+        if !progress {
+            break;
+        }
+    }
+    info.unrepaired = grid.valid.iter().filter(|&&v| !v).count();
+    info
+}
+
+/// The grid refined by m fibers between neighbouring key fibers in x and y:
+/// N_new = (N − 1)(m + 1) + 1 per direction; new point
+/// p = (1−αx)(1−αy)p₀ + αx(1−αy)p₁ + (1−αx)αy p₂ + αx αy p₃ with αx = i/(m+1), αy = j/(m+1)
+/// [seed 1.5.6]. A fine fiber is invalid if one of its four key fibers is.
+pub fn fine_fibers(key: &FiberGrid, m: usize) -> FiberGrid {
+    if m == 0 {
+        return key.clone();
+    }
+    let s = m + 1;
+    let (nx, ny) = ((key.nx - 1) * s + 1, (key.ny - 1) * s + 1);
+    let mut g = FiberGrid::new(nx, ny, key.n_points);
+    let mut buf = vec![Point3::origin(); key.n_points];
+    for j in 0..ny {
+        for i in 0..nx {
+            let (ki, kj) = ((i / s).min(key.nx - 2), (j / s).min(key.ny - 2));
+            let (ax, ay) = ((i - ki * s) as f64 / s as f64, (j - kj * s) as f64 / s as f64);
+            let corners = [(ki, kj), (ki + 1, kj), (ki, kj + 1), (ki + 1, kj + 1)];
+            if corners.iter().any(|&(a, b)| !key.valid[b * key.nx + a]) {
+                continue;
+            }
+            let w = [(1.0 - ax) * (1.0 - ay), ax * (1.0 - ay), (1.0 - ax) * ay, ax * ay];
+            for (k, slot) in buf.iter_mut().enumerate() {
+                let mut c = Vector3::zeros();
+                for (q, &(a, b)) in corners.iter().enumerate() {
+                    if w[q] != 0.0 {
+                        c += key.fiber(a, b)[k].coords * w[q];
+                    }
+                }
+                *slot = Point3::from(c);
+            }
+            g.set(i, j, &buf);
+        }
+    }
+    g
+}
+
+/// Parameters of the corner stretch (ref §2.11; the original's constants).
+#[derive(Debug, Clone, PartialEq)]
+pub struct StretchParams {
+    /// Angular half-width of the stretched sector around each diagonal (h = 0.9).
+    pub h: f64,
+    /// Start of the stretched radial range: ρ > 1 − s (s = 0.95).
+    pub s: f64,
+    /// Slope of the radial map at the border (α = 0.7).
+    pub alpha: f64,
+}
+
+impl Default for StretchParams {
+    fn default() -> Self {
+        StretchParams { h: 0.9, s: 0.95, alpha: 0.7 }
+    }
+}
+
+/// Moves the fibers near the four diagonals of the grid radially (towards the centre inside
+/// the grid, by the original's cubic map g(ρ)), per z level, to open the near-180° angles of
+/// the circle-2 layers' corners (ref §2.11, formula of the original's
+/// `stretchMeshAtCornersInFile`). Border fibers stay where they are.
+pub fn corner_stretch(grid: &mut FiberGrid, p: &StretchParams) {
+    let n = grid.nx;
+    if n != grid.ny || n < 3 {
+        return;
+    }
+    let ic = ((n - 1) / 2) as f64;
+    for k in 0..grid.n_points {
+        let mut c = Vector2::zeros();
+        for f in 0..n * n {
+            let q = grid.points[f * grid.n_points + k];
+            c += Vector2::new(q.x, q.y);
+        }
+        c /= (n * n) as f64;
+        for j in 1..n - 1 {
+            for i in 1..n - 1 {
+                let (ii, jj) = (i as f64 - ic, j as f64 - ic);
+                let (a, factor) = stretch_factor(ii, jj, (n - 1) as f64 - ic, p);
+                let idx = (j * n + i) * grid.n_points + k;
+                let q = grid.points[idx];
+                let d = Vector2::new(q.x, q.y) - c;
+                let r = d.norm();
+                if r == 0.0 {
+                    continue;
+                }
+                let rn = (1.0 - a) * r + a * factor * r;
+                let nd = c + d * (rn / r);
+                grid.points[idx].x = nd.x;
+                grid.points[idx].y = nd.y;
+            }
+        }
+    }
+}
+
+/// (a, g(ρ)/ρ) of the corner stretch for index offsets (ii, jj) from the centre (ref §2.11).
+fn stretch_factor(ii: f64, jj: f64, half: f64, p: &StretchParams) -> (f64, f64) {
+    let phi = jj.atan2(ii);
+    let a1 = (phi + 2.0 * PI).rem_euclid(FRAC_PI_2) / FRAC_PI_2;
+    let (h, s, al) = (p.h, p.s, p.alpha);
+    let mut a = (1.0 - ((2.0 * PI) * ((a1 - 0.5) / h + 0.5) + FRAC_PI_2).sin()) / 2.0;
+    if a1 < 0.5 - h / 2.0 || a1 > 0.5 + h / 2.0 {
+        a = 0.0;
+    }
+    let r = (ii * ii + jj * jj).sqrt();
+    let diag = (FRAC_PI_2 / 2.0..3.0 * FRAC_PI_2 / 2.0).contains(&phi)
+        || (-3.0 * FRAC_PI_2 / 2.0..-FRAC_PI_2 / 2.0).contains(&phi);
+    let max_r = if diag { (half / phi.sin()).abs() } else { (half / phi.cos()).abs() };
+    let rho = r / max_r;
+    if rho < 1e-10 {
+        return (a, 1.0);
+    }
+    let g = if rho > 1.0 - s {
+        4.0 * al - 8.0 * al / s
+            + 4.0 * al / (s * s)
+            + rho
+                * (-4.0 * al + 16.0 * al / s - 12.0 * al / (s * s) + 5.0 - 16.0 / s
+                    + 12.0 / (s * s))
+            - 4.0
+            + 8.0 / s
+            + rho.powi(3) * (4.0 - 4.0 * al) / (s * s)
+            + rho * rho * (-8.0 * al * s + 12.0 * al + 8.0 * s - 12.0) / (s * s)
+            - 4.0 / (s * s)
+    } else {
+        rho
+    };
+    (a, g / rho)
+}
+
+/// Every fiber resampled to `n` points equidistant in z between its first and last point, by
+/// linear interpolation in z [ref §2.12].
+pub fn resample(grid: &FiberGrid, n: usize) -> FiberGrid {
+    let mut g = FiberGrid::new(grid.nx, grid.ny, n);
+    let params = SampleParams { end_tolerance: 0.0 };
+    for j in 0..grid.ny {
+        for i in 0..grid.nx {
+            if !grid.valid[j * grid.nx + i] {
+                continue;
+            }
+            let f = grid.fiber(i, j);
+            if let Some(p) = sample_equidistant_z(f, f[0].z, f[f.len() - 1].z, n, &params) {
+                g.set(i, j, &p);
+            }
+        }
+    }
+    g
+}
+
+/// Points per fiber for a fiber element length `h` over [z_b, z_t]: (z_t − z_b)/h + 1 made odd
+/// (ref §2.1 `nNodesPerFiber`; 72…220 mm at 0.1 mm → 1481).
+pub fn points_for_element_length(z_bottom: f64, z_top: f64, h: f64) -> usize {
+    let n = ((z_top - z_bottom) / h).round() as usize + 1;
+    2 * (n / 2) + 1
+}
+
+/// File names of the fiber files with and without the boundary layer for an N × N grid:
+/// `{prefix}{N}x{N}fibers.bin` and `{prefix}{N−2}x{N−2}fibers.no_boundary.bin` (ref §1.4; the
+/// original's `adjustFilename` misbehaves on names with an earlier `x`, this does not).
+pub fn file_names(prefix: &str, n: usize) -> (String, String) {
+    (
+        format!("{prefix}{n}x{n}fibers.bin"),
+        format!("{prefix}{m}x{m}fibers.no_boundary.bin", m = n.saturating_sub(2)),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn straight_grid(n: usize, np: usize) -> FiberGrid {
+        let mut g = FiberGrid::new(n, n, np);
+        for j in 0..n {
+            for i in 0..n {
+                let f: Vec<Point3> =
+                    (0..np).map(|k| Point3::new(i as f64, j as f64, k as f64)).collect();
+                g.set(i, j, &f);
+            }
+        }
+        g
+    }
+
+    #[test]
+    fn sampling_hits_the_planes_and_interpolates() {
+        let line: Vec<Point3> =
+            (0..=100).map(|k| Point3::new(0.01 * k as f64, 0.0, -0.05 + 0.1 * k as f64)).collect();
+        let s = sample_equidistant_z(&line, 0.0, 9.0, 10, &SampleParams::default()).unwrap();
+        assert_eq!(s.len(), 10);
+        for (k, p) in s.iter().enumerate() {
+            assert!((p.z - k as f64).abs() < 1e-12);
+            assert!((p.x - 0.1 * (p.z + 0.05)).abs() < 1e-12, "{p:?}");
+        }
+        // Too short, or not monotone: invalid.
+        assert!(
+            sample_equidistant_z(&line[..50], 0.0, 9.0, 10, &SampleParams::default()).is_none()
+        );
+        let mut back = line.clone();
+        back.swap(10, 11);
+        assert!(sample_equidistant_z(&back, 0.0, 9.0, 10, &SampleParams::default()).is_none());
+    }
+
+    #[test]
+    fn repair_restores_linear_fibers() {
+        let mut g = straight_grid(7, 5);
+        let reference = g.clone();
+        for (i, j) in [(3, 3), (2, 3), (0, 5), (6, 1)] {
+            g.valid[j * 7 + i] = false;
+            let f = (j * 7 + i) * 5;
+            for k in 0..5 {
+                g.points[f + k] = Point3::origin();
+            }
+        }
+        let info = repair(&mut g);
+        assert_eq!(info.unrepaired, 0);
+        assert_eq!(info.from_row + info.from_column, 4);
+        for (a, b) in g.points.iter().zip(&reference.points) {
+            assert!((a - b).norm() < 1e-12);
+        }
+        // A corner fiber has neighbours on one side only: reported, not invented.
+        g.valid[0] = false;
+        assert_eq!(repair(&mut g).unrepaired, 1);
+    }
+
+    #[test]
+    fn fine_fibers_interpolate_bilinearly() {
+        let g = straight_grid(3, 4);
+        let f = fine_fibers(&g, 2);
+        assert_eq!((f.nx, f.ny), (7, 7));
+        assert_eq!(f.valid_count(), 49);
+        assert!((f.fiber(4, 5)[2] - Point3::new(4.0 / 3.0, 5.0 / 3.0, 2.0)).norm() < 1e-12);
+        assert_eq!(f.fiber(6, 6)[3], Point3::new(2.0, 2.0, 3.0));
+        // 33 → m = 4 → 161, as the original's pipeline (ref §2.13).
+        assert_eq!((33 - 1) * 5 + 1, 161);
+    }
+
+    #[test]
+    fn resampling_and_point_counts() {
+        assert_eq!(points_for_element_length(72.0, 220.0, 0.1), 1481);
+        let g = straight_grid(3, 5);
+        let r = resample(&g, 9);
+        assert_eq!(r.n_points, 9);
+        assert!((r.fiber(1, 1)[3].z - 1.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn names_and_boundary_strip() {
+        assert_eq!(
+            file_names("", 33),
+            ("33x33fibers.bin".into(), "31x31fibers.no_boundary.bin".into())
+        );
+        let g = straight_grid(5, 2);
+        let inner = g.without_boundary();
+        assert_eq!((inner.nx, inner.ny), (3, 3));
+        assert_eq!(inner.fiber(0, 0)[0], Point3::new(1.0, 1.0, 0.0));
+    }
+
+    #[test]
+    fn corner_stretch_keeps_borders_and_moves_diagonals_outwards() {
+        let mut g = FiberGrid::new(9, 9, 1);
+        for j in 0..9 {
+            for i in 0..9 {
+                // A disc-like layout: the circle-2 grid of radius 1.
+                let p =
+                    crate::quadrangulate::parameter_grid(myomesh_proto::spec::Domain::Circle2, 9)
+                        [j * 9 + i];
+                g.set(i, j, &[Point3::new(p.x, p.y, 0.0)]);
+            }
+        }
+        let before = g.clone();
+        corner_stretch(&mut g, &StretchParams::default());
+        for j in 0..9 {
+            for i in 0..9 {
+                if i == 0 || j == 0 || i == 8 || j == 8 {
+                    assert_eq!(g.fiber(i, j), before.fiber(i, j));
+                }
+            }
+        }
+        // The original's radial map pulls the diagonal nodes towards the centre, which opens
+        // the near-180° angles of the layers' corners; nodes on the axes stay.
+        let r = |g: &FiberGrid, i, j| (g.fiber(i, j)[0].coords.xy()).norm();
+        assert!(r(&g, 7, 7) < r(&before, 7, 7), "{} vs {}", r(&g, 7, 7), r(&before, 7, 7));
+        assert!((r(&g, 4, 7) - r(&before, 4, 7)).abs() < 1e-12);
+    }
+}

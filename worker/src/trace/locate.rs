@@ -1,0 +1,304 @@
+//! Point location that uses the mesh's structure [seed 1.4.7, reference §2.5]: Newton
+//! inversion of an element's map x(ξ), searched in the current element, then its neighbour
+//! in the direction of travel, then the other 26 neighbours by plausibility, and only then
+//! over all elements (counted: the seed says this happens only for unsuited step widths).
+
+use super::field::{ElementBasis, FieldError, Order, check_mesh, solve3};
+use crate::geom::{Point3, Vector3};
+use crate::stack::HexMesh;
+
+/// Tolerances of the Newton inversion x(ξ) = p.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NewtonParams {
+    /// Iterations per element. Default 16, the original's (reference §2.5).
+    pub max_iterations: usize,
+    /// Convergence when |x(ξ) − p| ≤ `residual_tol` · (element bounding-box diagonal).
+    /// Default 1e-10: the original uses an absolute 1e-4, which would cap the RK4
+    /// integrator's accuracy at the location error; Newton converges quadratically, so the
+    /// tighter tolerance costs about one more iteration.
+    pub residual_tol: f64,
+    /// A converged ξ is accepted if every component lies in [−xi_tol, 1 + xi_tol].
+    /// Default 1e-4, the original's `xiTolerance` (reference §2.5).
+    pub xi_tol: f64,
+    /// Components within [−xi_snap, 1 + xi_snap] count as inside without question; a point
+    /// accepted only within `xi_tol` is used if no neighbour holds it more squarely (the
+    /// original's preference for the smallest "excessivity", reference §2.5). Default 1e-9,
+    /// ten times the ξ accuracy that `residual_tol` gives.
+    pub xi_snap: f64,
+}
+
+impl Default for NewtonParams {
+    fn default() -> Self {
+        NewtonParams { max_iterations: 16, residual_tol: 1e-10, xi_tol: 1e-4, xi_snap: 1e-9 }
+    }
+}
+
+/// A point with the element that holds it and its reference coordinates there (clamped to
+/// [0,1]³).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Located {
+    pub x: Point3,
+    pub cell: [usize; 3],
+    pub xi: [f64; 3],
+}
+
+/// Where the searches found their points.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub(crate) struct SearchStats {
+    pub element_hits: u64,
+    pub neighbour_hits: u64,
+    pub tolerance_hits: u64,
+    pub global_searches: u64,
+}
+
+/// Newton iterates are kept in this box: a point farther than one element away is not in
+/// this element, and triquadratic maps extrapolate wildly beyond it.
+const XI_BOX: (f64, f64) = (-1.0, 2.0);
+
+/// Bounding boxes of triquadratic elements are widened by this fraction of their diagonal
+/// for the global search: a quadratic Lagrange edge can bulge up to 1/8 of its node range
+/// beyond its nodes, so 1/4 is safe for the tensor product. Trilinear elements lie in the
+/// convex hull of their corners and need only `xi_tol`.
+const Q2_BOX_MARGIN: f64 = 0.25;
+
+/// The mesh as the tracer searches it: element grid, bounding boxes and sizes.
+#[derive(Debug)]
+pub(crate) struct Geometry<'m> {
+    pub mesh: &'m HexMesh,
+    pub order: Order,
+    pub dims: [usize; 3],
+    boxes: Vec<(Point3, Point3)>,
+    /// Element bounding-box diagonals, the length scale of the Newton residual.
+    size: Vec<f64>,
+    /// Shortest element edge (corner to corner along the element's node line).
+    pub min_edge: f64,
+    bounds: (Point3, Point3),
+}
+
+enum Fit {
+    Inside,
+    Tolerated,
+    Outside,
+}
+
+impl<'m> Geometry<'m> {
+    pub fn new(mesh: &'m HexMesh, order: Order) -> Result<Self, FieldError> {
+        check_mesh(mesh, order)?;
+        if let Some(index) = mesh.nodes.iter().position(|p| !p.iter().all(|c| c.is_finite())) {
+            return Err(FieldError::NonFinite { field: "mesh nodes", index });
+        }
+        let dims = order.cells(mesh);
+        let m = order.nodes_per_edge();
+        let mut boxes = Vec::with_capacity(dims.iter().product());
+        for k in 0..dims[2] {
+            for j in 0..dims[1] {
+                for i in 0..dims[0] {
+                    let mut lo = mesh.node(i * (m - 1), j * (m - 1), k * (m - 1));
+                    let mut hi = lo;
+                    for c in 0..m * m * m {
+                        let p = mesh.node(
+                            i * (m - 1) + c % m,
+                            j * (m - 1) + (c / m) % m,
+                            k * (m - 1) + c / (m * m),
+                        );
+                        lo = lo.inf(&p);
+                        hi = hi.sup(&p);
+                    }
+                    boxes.push((lo, hi));
+                }
+            }
+        }
+        let size = boxes.iter().map(|(lo, hi)| (hi - lo).norm()).collect();
+        let mut bounds = (mesh.nodes[0], mesh.nodes[0]);
+        for p in &mesh.nodes {
+            bounds = (bounds.0.inf(p), bounds.1.sup(p));
+        }
+        let pad = Vector3::repeat((bounds.1 - bounds.0).norm() * Q2_BOX_MARGIN);
+        let bounds = (bounds.0 - pad, bounds.1 + pad);
+        Ok(Geometry { mesh, order, dims, boxes, size, min_edge: min_edge(mesh, m - 1), bounds })
+    }
+
+    /// Lowest and highest node z: the default end planes.
+    pub fn z_range(&self) -> (f64, f64) {
+        let z = self.mesh.nodes.iter().map(|p| p.z);
+        (z.clone().fold(f64::INFINITY, f64::min), z.fold(f64::NEG_INFINITY, f64::max))
+    }
+
+    fn flat(&self, c: [usize; 3]) -> usize {
+        (c[2] * self.dims[1] + c[1]) * self.dims[0] + c[0]
+    }
+
+    /// Newton's method for x(ξ) = p in `cell` from `guess`: ξ ← ξ − J(ξ)⁻¹ (x(ξ) − p),
+    /// iterates kept in [`XI_BOX`]. Returns the last iterate and whether the residual fell
+    /// below `residual_tol` · element size.
+    fn newton(&self, cell: [usize; 3], p: Point3, guess: [f64; 3], np: &NewtonParams) -> ([f64; 3], bool) {
+        let tol = np.residual_tol * self.size[self.flat(cell)];
+        let mut xi = guess;
+        for it in 0..=np.max_iterations {
+            let Some(b) = ElementBasis::new(self.mesh, self.order, cell, xi) else {
+                return (xi, false);
+            };
+            let r = b.point(self.mesh) - p;
+            if r.norm() <= tol {
+                return (xi, true);
+            }
+            if it == np.max_iterations {
+                break;
+            }
+            let Some(d) = solve3(&b.jacobian(self.mesh), [-r.x, -r.y, -r.z]) else {
+                return (xi, false);
+            };
+            xi = [0, 1, 2].map(|a| (xi[a] + d[a]).clamp(XI_BOX.0, XI_BOX.1));
+        }
+        (xi, false)
+    }
+
+    fn fit(xi: &[f64; 3], converged: bool, np: &NewtonParams) -> Fit {
+        let within = |t: f64| xi.iter().all(|&v| v >= -t && v <= 1.0 + t);
+        if !converged {
+            Fit::Outside
+        } else if within(np.xi_snap) {
+            Fit::Inside
+        } else if within(np.xi_tol) {
+            Fit::Tolerated
+        } else {
+            Fit::Outside
+        }
+    }
+
+    /// Locates `p`, starting in `hint` (element and a ξ guess), then the 26 neighbours of
+    /// the hint ordered by plausibility, then all elements. `None`: `p` is outside the mesh.
+    pub fn locate(
+        &self,
+        p: Point3,
+        hint: ([usize; 3], [f64; 3]),
+        np: &NewtonParams,
+        stats: &mut SearchStats,
+    ) -> Option<Located> {
+        let (cell, guess) = hint;
+        let found = |cell, xi: [f64; 3]| Located { x: p, cell, xi: xi.map(|v| v.clamp(0.0, 1.0)) };
+        let (xi, conv) = self.newton(cell, p, guess, np);
+        let mut tolerated = None;
+        match Self::fit(&xi, conv, np) {
+            Fit::Inside => {
+                stats.element_hits += 1;
+                return Some(found(cell, xi));
+            }
+            Fit::Tolerated => tolerated = Some(found(cell, xi)),
+            Fit::Outside => {}
+        }
+        for off in self.neighbour_order(cell, xi, np.xi_snap).iter().flatten() {
+            let nb = [0, 1, 2].map(|a| (cell[a] as i64 + off[a]) as usize);
+            let g = [0, 1, 2].map(|a| (xi[a] - off[a] as f64).clamp(0.0, 1.0));
+            let (nxi, nconv) = self.newton(nb, p, g, np);
+            match Self::fit(&nxi, nconv, np) {
+                Fit::Inside => {
+                    stats.neighbour_hits += 1;
+                    return Some(found(nb, nxi));
+                }
+                Fit::Tolerated if tolerated.is_none() => tolerated = Some(found(nb, nxi)),
+                _ => {}
+            }
+        }
+        if tolerated.is_some() {
+            stats.tolerance_hits += 1;
+            return tolerated;
+        }
+        let (lo, hi) = self.bounds;
+        if !(lo.x..=hi.x).contains(&p.x) || !(lo.y..=hi.y).contains(&p.y) || !(lo.z..=hi.z).contains(&p.z) {
+            return None;
+        }
+        stats.global_searches += 1;
+        self.global(p, np)
+    }
+
+    /// The existing neighbours of `cell` as offsets, best first: the neighbour the ξ
+    /// overshoot points to (each component −1 if ξ < 0, +1 if ξ > 1), then the others by
+    /// decreasing cosine between the offset and ξ − (½,½,½), ties in fixed (k, j, i) order.
+    fn neighbour_order(&self, cell: [usize; 3], xi: [f64; 3], snap: f64) -> [Option<[i64; 3]>; 26] {
+        let toward = xi.map(|v| if v < -snap { -1 } else if v > 1.0 + snap { 1 } else { 0 });
+        let v = Vector3::new(xi[0] - 0.5, xi[1] - 0.5, xi[2] - 0.5);
+        let mut cands: [(i32, f64, Option<[i64; 3]>); 26] = [(0, 0.0, None); 26];
+        let mut n = 0;
+        for q in 0..27 {
+            let off = [q % 3 - 1, (q / 3) % 3 - 1, q / 9 - 1].map(|o| o as i64);
+            let exists = (0..3).all(|a| {
+                let c = cell[a] as i64 + off[a];
+                c >= 0 && (c as usize) < self.dims[a]
+            });
+            if off == [0, 0, 0] || !exists {
+                continue;
+            }
+            let o = Vector3::new(off[0] as f64, off[1] as f64, off[2] as f64);
+            let cos = if v.norm() > 0.0 { o.dot(&v) / (o.norm() * v.norm()) } else { 0.0 };
+            cands[n] = (i32::from(off != toward), -cos, Some(off));
+            n += 1;
+        }
+        cands[..n].sort_by(|a, b| a.0.cmp(&b.0).then(a.1.total_cmp(&b.1)));
+        cands.map(|c| c.2)
+    }
+
+    /// Global search: every element whose (widened) bounding box holds `p`, nearest box
+    /// centre first, Newton from ξ = ½.
+    fn global(&self, p: Point3, np: &NewtonParams) -> Option<Located> {
+        let margin_frac = match self.order {
+            Order::Q1 => np.xi_tol,
+            Order::Q2 => Q2_BOX_MARGIN,
+        };
+        let mut cands: Vec<(f64, usize)> = Vec::new();
+        for (e, (lo, hi)) in self.boxes.iter().enumerate() {
+            let pad = Vector3::repeat(self.size[e] * margin_frac);
+            let (lo, hi) = (lo - pad, hi + pad);
+            if (0..3).all(|a| p[a] >= lo[a] && p[a] <= hi[a]) {
+                cands.push(((p - box_centre(lo, hi)).norm(), e));
+            }
+        }
+        cands.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        let mut tolerated = None;
+        for &(_, e) in &cands {
+            let cell = [e % self.dims[0], (e / self.dims[0]) % self.dims[1], e / (self.dims[0] * self.dims[1])];
+            let (xi, conv) = self.newton(cell, p, [0.5; 3], np);
+            let hit = Located { x: p, cell, xi: xi.map(|v| v.clamp(0.0, 1.0)) };
+            match Self::fit(&xi, conv, np) {
+                Fit::Inside => return Some(hit),
+                Fit::Tolerated if tolerated.is_none() => tolerated = Some(hit),
+                _ => {}
+            }
+        }
+        tolerated
+    }
+}
+
+fn box_centre(lo: Point3, hi: Point3) -> Point3 {
+    Point3::from((lo.coords + hi.coords) * 0.5)
+}
+
+/// Shortest element edge: along every node line of the mesh, the length of each run of
+/// `span` segments (1 for Q1, 2 for Q2) that forms one element edge.
+fn min_edge(mesh: &HexMesh, span: usize) -> f64 {
+    let n = [mesh.nx, mesh.ny, mesh.nz];
+    let mut best = f64::INFINITY;
+    for axis in 0..3 {
+        for k in 0..n[2] {
+            for j in 0..n[1] {
+                for i in 0..n[0] {
+                    let c = [i, j, k];
+                    if c[axis] % span != 0 || c[axis] + span >= n[axis] {
+                        continue;
+                    }
+                    let mut len = 0.0;
+                    let mut prev = mesh.node(i, j, k);
+                    for s in 1..=span {
+                        let mut d = c;
+                        d[axis] += s;
+                        let q = mesh.node(d[0], d[1], d[2]);
+                        len += (q - prev).norm();
+                        prev = q;
+                    }
+                    best = best.min(len);
+                }
+            }
+        }
+    }
+    best
+}
