@@ -15,13 +15,13 @@ use std::time::Instant;
 /// Why a job failed, by who has to act: the user (bad input) or the operator (the system).
 #[derive(Debug, thiserror::Error)]
 pub enum JobError {
-    #[error("{0}")]
+    #[error(transparent)]
     Spec(#[from] myomesh_proto::spec::SpecError),
-    #[error("{0}")]
+    #[error(transparent)]
     Stl(#[from] stl::StlError),
-    #[error("surface: {0}")]
+    #[error(transparent)]
     Surface(#[from] surface::SurfaceError),
-    #[error("{0}")]
+    #[error(transparent)]
     Mesh(#[from] MeshError),
     #[error("cannot write {path}: {source}")]
     Write { path: PathBuf, source: std::io::Error },

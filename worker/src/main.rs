@@ -114,7 +114,7 @@ struct MeshArgs {
     #[arg(long)]
     surface: PathBuf,
     /// Bottom and top of the meshed part, BOTTOM:TOP in surface units (after scaling).
-    #[arg(long, default_value = "40:260", value_parser = parse_range)]
+    #[arg(long, default_value = "40:260", value_parser = parse_range, allow_hyphen_values = true)]
     z_range: (f64, f64),
     /// Number of slices (node layers along z).
     #[arg(long, default_value_t = 43)]
@@ -126,7 +126,7 @@ struct MeshArgs {
     #[arg(long, default_value_t = 11)]
     grid: usize,
     /// x of the plane that fixes the first ring's start point (default: its centroid).
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     start_x: Option<f64>,
     /// Slices with several loops: error, or keep the largest.
     #[arg(long, default_value = "error", value_parser = parse_loops)]

@@ -52,7 +52,7 @@ pub struct MeshResult {
 /// Why a mesh could not be built. Every variant names the slice (index and z) where it has one.
 #[derive(Debug, thiserror::Error)]
 pub enum MeshError {
-    #[error("{0}")]
+    #[error(transparent)]
     Spec(#[from] myomesh_proto::spec::SpecError),
     #[error(
         "the z-range [{bottom}, {top}] is not inside the surface, which spans z ∈ [{min}, {max}]; \
@@ -64,12 +64,12 @@ pub enum MeshError {
     #[error(transparent)]
     Boundary(#[from] boundary::BoundaryError),
     /// The triangulation error names the slice itself.
-    #[error("{source}")]
-    Triangulate { index: usize, z: f64, source: triangulate::TriangulateError },
-    #[error("slice {index} at z = {z}: {source}")]
-    Harmonic { index: usize, z: f64, source: harmonic::HarmonicError },
-    #[error("slice {index} at z = {z}: {source}")]
-    Quadrangulate { index: usize, z: f64, source: quadrangulate::QuadError },
+    #[error("{error}")]
+    Triangulate { index: usize, z: f64, error: triangulate::TriangulateError },
+    #[error("slice {index} at z = {z}: {error}")]
+    Harmonic { index: usize, z: f64, error: harmonic::HarmonicError },
+    #[error("slice {index} at z = {z}: {error}")]
+    Quadrangulate { index: usize, z: f64, error: quadrangulate::QuadError },
     #[error(transparent)]
     Stack(#[from] StackError),
 }
@@ -258,17 +258,17 @@ fn mesh_slices(
 fn mesh_slice(ring: &BoundaryRing, p: &SliceParams) -> Result<SliceGrid, MeshError> {
     let (index, z) = (ring.index, ring.z);
     let tri = triangulate::triangulate(ring, p.method, &p.params.triangulate)
-        .map_err(|source| MeshError::Triangulate { index, z, source })?;
+        .map_err(|error| MeshError::Triangulate { index, z, error })?;
     let map = if p.method == Triangulation::Fan {
         harmonic::solve_centred_fan(&tri, p.domain, &p.params.harmonic, &p.params.fan_centre)
             .map(|(_, m)| m)
     } else {
         harmonic::solve(&tri, p.domain, &p.params.harmonic)
     }
-    .map_err(|source| MeshError::Harmonic { index, z, source })?;
+    .map_err(|error| MeshError::Harmonic { index, z, error })?;
     let (grid, info) =
         quadrangulate::quadrangulate(ring, &map, p.domain, p.n, &p.params.quadrangulate)
-            .map_err(|source| MeshError::Quadrangulate { index, z, source })?;
+            .map_err(|error| MeshError::Quadrangulate { index, z, error })?;
     let mut points = grid.points;
     let mut out =
         SliceGrid { points: Vec::new(), untangle_moves: 0, rejected: 0, projected: info.projected };

@@ -274,7 +274,8 @@ pub fn benchmark_left_biceps(
     let hausdorff_to_full = match full {
         Some(path) => {
             let soup = myomesh_proto::stl::read_stl_file(path, Default::default())?.triangles;
-            let shift = SurfaceParams { translate: [0.0, 0.0, -635.0].into(), ..Default::default() };
+            let shift =
+                SurfaceParams { translate: [0.0, 0.0, -635.0].into(), ..Default::default() };
             let reference = crate::surface::from_triangles(&soup, &shift)?;
             Some(hausdorff(&out, &reference, &HausdorffParams::default()))
         }

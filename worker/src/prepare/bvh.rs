@@ -47,11 +47,8 @@ impl Bvh {
     /// Builds the tree over all triangles of `surface` (which must satisfy
     /// [`Surface::sanity_check`]; an empty surface gives an empty tree).
     pub fn new(surface: &Surface) -> Bvh {
-        let corners: Vec<[Point3; 3]> = surface
-            .triangles
-            .iter()
-            .map(|t| t.map(|v| surface.vertices[v as usize]))
-            .collect();
+        let corners: Vec<[Point3; 3]> =
+            surface.triangles.iter().map(|t| t.map(|v| surface.vertices[v as usize])).collect();
         let centroids: Vec<[f64; 3]> = corners
             .iter()
             .map(|c| {
@@ -85,7 +82,12 @@ impl Bvh {
     /// True if `hit(t)` holds for some triangle t whose box the ray `origin + s·dir`,
     /// `s ≥ 0`, passes through. `hit` does the exact test; it is called in a deterministic
     /// order and the search stops at the first `true`.
-    pub fn any_hit(&self, origin: Point3, dir: Vector3, mut hit: impl FnMut(usize) -> bool) -> bool {
+    pub fn any_hit(
+        &self,
+        origin: Point3,
+        dir: Vector3,
+        mut hit: impl FnMut(usize) -> bool,
+    ) -> bool {
         if self.nodes.is_empty() {
             return false;
         }
@@ -337,7 +339,10 @@ mod tests {
         assert!(bvh.any_hit(Point3::new(2.0, 2.0, 1.0), down, |_| true));
         assert!(!bvh.any_hit(Point3::new(2.0, 2.0, 1.0), -down, |_| true));
         assert!(!bvh.any_hit(Point3::new(9.0, 2.0, 1.0), down, |_| true));
-        assert!(!Bvh::new(&Surface { vertices: vec![], triangles: vec![] })
-            .any_hit(Point3::origin(), down, |_| true));
+        assert!(!Bvh::new(&Surface { vertices: vec![], triangles: vec![] }).any_hit(
+            Point3::origin(),
+            down,
+            |_| true
+        ));
     }
 }

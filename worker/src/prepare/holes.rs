@@ -22,11 +22,16 @@ pub struct HoleParams {
     /// most `planarity`·(loop perimeter). Default 0.1, measured: the biceps' holes reach
     /// about 0.05.
     pub planarity: f64,
+    /// If the result is closed and consistently oriented but encloses a negative volume
+    /// (normals inward), reverse every triangle. Default true: `left_biceps_brachii.stl`'s
+    /// hull is inward-oriented (its kept set encloses −320 360 mm³), while the later stages
+    /// and `biceps_full.stl` use outward normals.
+    pub orient_outward: bool,
 }
 
 impl Default for HoleParams {
     fn default() -> Self {
-        HoleParams { max_edges: 32, planarity: 0.1 }
+        HoleParams { max_edges: 32, planarity: 0.1, orient_outward: true }
     }
 }
 
@@ -66,10 +71,14 @@ pub struct HoleReport {
     /// Boundary edges that could not be chained into a closed loop (a boundary path that
     /// ends, which happens only next to non-manifold or misoriented edges).
     pub open_chain_edges: usize,
+    /// True if every triangle was reversed to make the closed result outward-oriented
+    /// ([`HoleParams::orient_outward`]).
+    pub reoriented: bool,
 }
 
 /// Closes the boundary loops of `surface` that `params` allows; returns the new surface
-/// (the input's vertices, input triangles followed by the patches) and the report.
+/// (the input's vertices, input triangles followed by the patches, all reversed if
+/// [`HoleParams::orient_outward`] applies) and the report.
 pub fn close_holes(surface: &Surface, params: &HoleParams) -> (Surface, HoleReport) {
     let (loops, open_chain_edges) = boundary_loops(surface);
     let existing = edge_set(surface);
@@ -102,8 +111,18 @@ pub fn close_holes(surface: &Surface, params: &HoleParams) -> (Surface, HoleRepo
         }
         holes.push(hole);
     }
-    let out = Surface { vertices: surface.vertices.clone(), triangles };
-    (out, HoleReport { holes, open_chain_edges })
+    let mut out = Surface { vertices: surface.vertices.clone(), triangles };
+    let mut reoriented = false;
+    if params.orient_outward {
+        let topo = out.topology();
+        if topo.closed && topo.consistently_oriented && out.signed_volume() < 0.0 {
+            for t in &mut out.triangles {
+                t.swap(1, 2);
+            }
+            reoriented = true;
+        }
+    }
+    (out, HoleReport { holes, open_chain_edges, reoriented })
 }
 
 /// Undirected edges (min, max) of the surface.
@@ -198,7 +217,8 @@ fn min_area_triangulation(
             !existing.contains(&(a.min(b), a.max(b)))
         }
     };
-    let area = |i: usize, k: usize, j: usize| 0.5 * (pts[k] - pts[i]).cross(&(pts[j] - pts[i])).norm();
+    let area =
+        |i: usize, k: usize, j: usize| 0.5 * (pts[k] - pts[i]).cross(&(pts[j] - pts[i])).norm();
     let mut cost = vec![vec![0.0_f64; n]; n];
     let mut split = vec![vec![usize::MAX; n]; n];
     for len in 2..n {
@@ -243,7 +263,8 @@ mod tests {
         let vertices = (0..8)
             .map(|i| Point3::new((i & 1) as f64, ((i >> 1) & 1) as f64, ((i >> 2) & 1) as f64))
             .collect();
-        let quads = [[0, 2, 3, 1], [4, 5, 7, 6], [0, 1, 5, 4], [2, 6, 7, 3], [0, 4, 6, 2], [1, 3, 7, 5]];
+        let quads =
+            [[0, 2, 3, 1], [4, 5, 7, 6], [0, 1, 5, 4], [2, 6, 7, 3], [0, 4, 6, 2], [1, 3, 7, 5]];
         let triangles =
             quads.iter().flat_map(|q| [[q[0], q[1], q[2]], [q[0], q[2], q[3]]]).collect();
         Surface { vertices, triangles }

@@ -154,7 +154,8 @@ mod tests {
 
     #[test]
     fn ray_hits_inclusive_edges_and_min_distance() {
-        let tri = [Point3::new(0.0, 0.0, 0.0), Point3::new(1.0, 0.0, 0.0), Point3::new(0.0, 1.0, 0.0)];
+        let tri =
+            [Point3::new(0.0, 0.0, 0.0), Point3::new(1.0, 0.0, 0.0), Point3::new(0.0, 1.0, 0.0)];
         let down = Vector3::new(0.0, 0.0, -1.0);
         assert!(ray_hits(Point3::new(0.25, 0.25, 1.0), down, &tri, 1e-6, 0.0));
         // On the hypotenuse u + v = 1 exactly: counts, as in the original.

@@ -17,12 +17,16 @@ fn read(name: &str, params: &SurfaceParams) -> Surface {
 
 #[test]
 fn explore_left_biceps() {
-    let b = benchmark_left_biceps(&shared("left_biceps_brachii.stl"), Some(&shared("biceps_full.stl"))).unwrap();
+    let b =
+        benchmark_left_biceps(&shared("left_biceps_brachii.stl"), Some(&shared("biceps_full.stl")))
+            .unwrap();
     eprintln!("{b:#?}");
     let s = read("left_biceps_brachii.stl", &SurfaceParams::default());
     let flags = interior_flags(&s, &InteriorParams::default());
     let kept = remove_flagged(&s, &flags);
     eprintln!("{:?}", kept.topology());
     let (_, rep) = close_holes(&kept, &HoleParams::default());
-    for h in &rep.holes { eprintln!("{} {:.3} {:.4} {:?}", h.edges, h.perimeter, h.max_plane_deviation, h.skipped); }
+    for h in &rep.holes {
+        eprintln!("{} {:.3} {:.4} {:?}", h.edges, h.perimeter, h.max_plane_deviation, h.skipped);
+    }
 }

@@ -62,7 +62,10 @@ impl Transform {
     /// The map `self ∘ first`: first `first`, then `self`; L = L_s·L_f, t = L_s·t_f + t_s.
     pub fn compose(&self, first: &Transform) -> Transform {
         let (ls, lf) = (self.matrix(), first.matrix());
-        Transform::from_parts(ls * lf, ls * Vector3::from(first.translation) + Vector3::from(self.translation))
+        Transform::from_parts(
+            ls * lf,
+            ls * Vector3::from(first.translation) + Vector3::from(self.translation),
+        )
     }
 
     /// `next ∘ self`: `self` first, then `next`.
@@ -86,8 +89,11 @@ impl Transform {
     pub fn apply_surface(&self, surface: &Surface) -> Surface {
         let vertices = surface.vertices.iter().map(|p| self.apply(*p)).collect();
         let flip = self.determinant() < 0.0;
-        let triangles =
-            surface.triangles.iter().map(|&[a, b, c]| if flip { [a, c, b] } else { [a, b, c] }).collect();
+        let triangles = surface
+            .triangles
+            .iter()
+            .map(|&[a, b, c]| if flip { [a, c, b] } else { [a, b, c] })
+            .collect();
         Surface { vertices, triangles }
     }
 }
@@ -180,7 +186,9 @@ pub fn crop_box(surface: &Surface, min: [f64; 3], max: [f64; 3], mode: CropMode)
         .filter(|t| {
             let c = t.map(|v| surface.vertices[v as usize]);
             match mode {
-                CropMode::Centroid => inside(&Point3::from((c[0].coords + c[1].coords + c[2].coords) / 3.0)),
+                CropMode::Centroid => {
+                    inside(&Point3::from((c[0].coords + c[1].coords + c[2].coords) / 3.0))
+                }
                 CropMode::AnyVertex => c.iter().any(inside),
                 CropMode::Inside => c.iter().all(inside),
             }
@@ -238,17 +246,27 @@ pub fn align_z(surface: &Surface) -> Result<(Surface, Alignment), AlignError> {
         return Err(AlignError::Ambiguous(ev[0], ev[1]));
     }
     let mut e: Vector3 = eig.eigenvectors.column(idx[0]).into_owned().normalize();
-    let key = if e.z.abs() > 1e-12 { e.z } else if e.x.abs() > 1e-12 { e.x } else { e.y };
+    let key = if e.z.abs() > 1e-12 {
+        e.z
+    } else if e.x.abs() > 1e-12 {
+        e.x
+    } else {
+        e.y
+    };
     if key < 0.0 {
         e = -e;
     }
     let z = Vector3::z();
     let axis = e.cross(&z);
     let angle = axis.norm().atan2(e.dot(&z));
-    let r = if axis.norm() > 0.0 { rodrigues(axis.normalize(), angle) } else { Matrix3::identity() };
+    let r =
+        if axis.norm() > 0.0 { rodrigues(axis.normalize(), angle) } else { Matrix3::identity() };
     let transform = Transform::rotation_about(&from_matrix(&r), [m.x, m.y, m.z]);
     let out = transform.apply_surface(surface);
-    Ok((out, Alignment { transform, axis: [e.x, e.y, e.z], centroid: [m.x, m.y, m.z], eigenvalues: ev }))
+    Ok((
+        out,
+        Alignment { transform, axis: [e.x, e.y, e.z], centroid: [m.x, m.y, m.z], eigenvalues: ev },
+    ))
 }
 
 /// (area, area centroid, area-weighted covariance about the centroid). Computed relative to
@@ -262,7 +280,9 @@ fn area_moments(surface: &Surface) -> (f64, Vector3, Matrix3) {
         let s = v[0] + v[1] + v[2];
         area += a;
         first += s * (a / 3.0);
-        second += (v[0] * v[0].transpose() + v[1] * v[1].transpose() + v[2] * v[2].transpose()
+        second += (v[0] * v[0].transpose()
+            + v[1] * v[1].transpose()
+            + v[2] * v[2].transpose()
             + s * s.transpose())
             * (a / 12.0);
     }
@@ -287,13 +307,17 @@ mod tests {
     fn euler_is_rz_ry_rx_and_axis_angle_agrees() {
         // A single angle about z equals the axis–angle rotation about z.
         let e = Rotation::Euler { degrees: [0.0, 0.0, 90.0], center: None }.matrix().unwrap();
-        let a = Rotation::AxisAngle { axis: [0.0, 0.0, 2.0], degrees: 90.0, center: None }.matrix().unwrap();
+        let a = Rotation::AxisAngle { axis: [0.0, 0.0, 2.0], degrees: 90.0, center: None }
+            .matrix()
+            .unwrap();
         assert!(close(e, a, 1e-15));
         // x first: Rz(90)·Rx(90) maps y ↦ (Rx) z ↦ (Rz) z.
         let m = Rotation::Euler { degrees: [90.0, 0.0, 90.0], center: None }.matrix().unwrap();
         let y = Transform::rotation_about(&m, [0.0; 3]).apply(Point3::new(0.0, 1.0, 0.0));
         assert!((y - Point3::new(0.0, 0.0, 1.0)).norm() < 1e-15);
-        assert!(Rotation::AxisAngle { axis: [0.0; 3], degrees: 1.0, center: None }.matrix().is_none());
+        assert!(
+            Rotation::AxisAngle { axis: [0.0; 3], degrees: 1.0, center: None }.matrix().is_none()
+        );
     }
 
     #[test]
@@ -325,14 +349,19 @@ mod tests {
         assert!(Vector3::from(again.axis).dot(&Vector3::z()) > 1.0 - 1e-10);
         assert!((aligned.signed_volume() - s.signed_volume()).abs() < 1e-9 * s.signed_volume());
         let back = info.transform.inverse().unwrap().apply_surface(&aligned);
-        let err = back.vertices.iter().zip(&s.vertices).map(|(a, b)| (a - b).norm()).fold(0.0, f64::max);
+        let err =
+            back.vertices.iter().zip(&s.vertices).map(|(a, b)| (a - b).norm()).fold(0.0, f64::max);
         assert!(err < 1e-9, "{err}");
     }
 
     #[test]
     fn crop_modes() {
         let s = Surface {
-            vertices: vec![Point3::new(0.0, 0.0, 0.0), Point3::new(2.0, 0.0, 0.0), Point3::new(0.0, 2.0, 0.0)],
+            vertices: vec![
+                Point3::new(0.0, 0.0, 0.0),
+                Point3::new(2.0, 0.0, 0.0),
+                Point3::new(0.0, 2.0, 0.0),
+            ],
             triangles: vec![[0, 1, 2]],
         };
         let (lo, hi) = ([-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]);
