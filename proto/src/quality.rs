@@ -85,3 +85,28 @@ impl MeshReport {
         serde_json::from_str(text)
     }
 }
+
+/// What surface preparation did (`myomesh-worker surface`), written beside the output STL as
+/// `<name>.json`: enough to map results back to the input's coordinates.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct SurfaceReport {
+    pub input_triangles: usize,
+    pub output_triangles: usize,
+    pub removed_interior_triangles: usize,
+    pub holes_closed: usize,
+    pub triangles_added: usize,
+    /// Every edge used exactly twice, consistently oriented.
+    pub closed: bool,
+    pub euler_characteristic: i64,
+    pub volume: f64,
+    /// The affine map from input to output coordinates: x' = linear·x + translation.
+    pub linear: [[f64; 3]; 3],
+    pub translation: [f64; 3],
+    pub seconds: f64,
+}
+
+impl SurfaceReport {
+    pub fn to_json(&self) -> String {
+        serde_json::to_string_pretty(self).expect("a report always serializes")
+    }
+}

@@ -346,6 +346,36 @@ pub fn resample(grid: &FiberGrid, n: usize) -> FiberGrid {
     g
 }
 
+/// Quality of a fiber grid by the original's script (ref §3.11b, `mesh_evaluate_quality.py`,
+/// all fibers): the mean over z levels of var(E)/mean(E)² of the script's edge list, and the
+/// pooled variance of the neighbour-pair angles, as for the 3D mesh (see [`crate::quality`]).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct FiberQuality {
+    pub total_fibers: usize,
+    pub valid_fibers: usize,
+    pub length_variance: f64,
+    pub angle_variance: f64,
+}
+
+/// Evaluates [`FiberQuality`].
+pub fn quality(grid: &FiberGrid) -> FiberQuality {
+    let mut angles = Vec::new();
+    let mut lvar = 0.0;
+    for k in 0..grid.n_points {
+        let level = grid.level(k);
+        lvar += crate::quality::script_length_variance(&level, grid.nx, grid.ny);
+        crate::quality::script_angles(&level, grid.nx, grid.ny, &mut angles);
+    }
+    let n = angles.len().max(1) as f64;
+    let mean = angles.iter().sum::<f64>() / n;
+    FiberQuality {
+        total_fibers: grid.nx * grid.ny,
+        valid_fibers: grid.valid_count(),
+        length_variance: lvar / grid.n_points.max(1) as f64,
+        angle_variance: angles.iter().map(|a| (a - mean).powi(2)).sum::<f64>() / n,
+    }
+}
+
 /// Points per fiber for a fiber element length `h` over [z_b, z_t]: (z_t − z_b)/h + 1 made odd
 /// (ref §2.1 `nNodesPerFiber`; 72…220 mm at 0.1 mm → 1481).
 pub fn points_for_element_length(z_bottom: f64, z_top: f64, h: f64) -> usize {
@@ -439,6 +469,13 @@ mod tests {
         let r = resample(&g, 9);
         assert_eq!(r.n_points, 9);
         assert!((r.fiber(1, 1)[3].z - 1.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_straight_grid_has_perfect_quality() {
+        let q = quality(&straight_grid(5, 3));
+        assert_eq!((q.total_fibers, q.valid_fibers), (25, 25));
+        assert!(q.length_variance.abs() < 1e-15 && q.angle_variance.abs() < 1e-15);
     }
 
     #[test]

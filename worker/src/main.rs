@@ -10,7 +10,7 @@ use clap::{Args, Parser, Subcommand};
 use myomesh_proto::spec::{Domain, JobSpec, MeshSpec, MultipleLoops, Triangulation};
 use myomesh_worker::job::{self, JobOutput};
 use myomesh_worker::progress::{Progress, Stage};
-use myomesh_worker::{study, synth};
+use myomesh_worker::{prepare, study, synth};
 use std::cell::Cell;
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
@@ -70,6 +70,34 @@ enum Command {
         #[arg(long, default_value_t = 3)]
         repeat: usize,
         /// Output directory for study.csv and study.svg.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Prepare a surface: remove interior triangles (4-ray rule), close the holes left, scale,
+    /// translate, rotate, align the long axis with z. Writes OUT (binary STL) and OUT.json.
+    Surface {
+        /// Input STL (ASCII or binary).
+        #[arg(long)]
+        surface: PathBuf,
+        /// Uniform scale factor (0.1: mm → cm), applied after the repairs.
+        #[arg(long, default_value_t = 1.0)]
+        scale: f64,
+        /// Translation X,Y,Z applied after scaling.
+        #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true)]
+        translate: Option<[f64; 3]>,
+        /// Rotation by Euler angles AX,AY,AZ in degrees (R = Rz·Ry·Rx) about the vertex centroid.
+        #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true)]
+        rotate: Option<[f64; 3]>,
+        /// Remove interior triangles: inside iff all four rays from the centroid hit the surface.
+        #[arg(long)]
+        remove_interior: bool,
+        /// Close the small, planar holes left (e.g. by --remove-interior).
+        #[arg(long)]
+        close_holes: bool,
+        /// Rotate the principal axis onto +z (recorded in OUT.json).
+        #[arg(long)]
+        align_z: bool,
+        /// Output STL (binary).
         #[arg(long)]
         out: PathBuf,
     },
@@ -280,6 +308,27 @@ fn run(cli: &Cli) -> Result<()> {
             println!("{}", study::table(&rows));
             println!("wrote {} and {}", csv.display(), svg.display());
         }
+        Command::Surface {
+            surface,
+            scale,
+            translate,
+            rotate,
+            remove_interior,
+            close_holes,
+            align_z,
+            out,
+        } => {
+            let params = prepare::PrepareParams {
+                scale: *scale,
+                translate: translate.unwrap_or([0.0; 3]),
+                rotate: rotate.map(|degrees| prepare::Rotation::Euler { degrees, center: None }),
+                remove_interior: *remove_interior,
+                close_holes: *close_holes,
+                align_z: *align_z,
+                ..prepare::PrepareParams::default()
+            };
+            prepare_surface(cli.quiet, surface, &params, out)?;
+        }
         Command::Bench { surface, repeat } => {
             let spec = JobSpec::new(surface.to_string_lossy());
             job::load_surface(&spec, Path::new("."))?;
@@ -299,6 +348,62 @@ fn run(cli: &Cli) -> Result<()> {
                 .with_context(|| format!("cannot write {}", out.display()))?;
             println!("wrote {} ({} triangles)", out.display(), tris.len());
         }
+    }
+    Ok(())
+}
+
+fn prepare_surface(
+    quiet: bool,
+    input: &Path,
+    params: &prepare::PrepareParams,
+    out: &Path,
+) -> Result<()> {
+    let start = Instant::now();
+    let stl = myomesh_proto::stl::read_stl_file(input, Default::default())?;
+    let surface = myomesh_worker::surface::from_triangles(&stl.triangles, &Default::default())?;
+    let (result, report) = prepare::prepare(&surface, params)?;
+    let triangles = result.to_triangles();
+    myomesh_proto::stl::write_stl_file(out, &triangles, myomesh_proto::stl::StlFormat::Binary)
+        .with_context(|| format!("cannot write {}", out.display()))?;
+    let holes = report.holes.as_ref();
+    let summary = myomesh_proto::quality::SurfaceReport {
+        input_triangles: stl.triangles.len(),
+        output_triangles: triangles.len(),
+        removed_interior_triangles: report.removed_triangles,
+        holes_closed: holes.map_or(0, |h| h.holes.iter().filter(|x| x.triangles_added > 0).count()),
+        triangles_added: holes.map_or(0, |h| h.holes.iter().map(|x| x.triangles_added).sum()),
+        closed: report.after.closed && report.after.consistently_oriented,
+        euler_characteristic: report.after.euler_characteristic,
+        volume: result.signed_volume(),
+        linear: report.transform.linear,
+        translation: report.transform.translation,
+        seconds: start.elapsed().as_secs_f64(),
+    };
+    let json = out.with_file_name(format!(
+        "{}.json",
+        out.file_name().map_or("surface".into(), |n| n.to_string_lossy())
+    ));
+    myomesh_proto::atomic::write_file(&json, summary.to_json().as_bytes())?;
+    if !quiet {
+        println!(
+            "{} → {} triangles: removed {} interior, closed {} holes with {} triangles; {}, χ = {}, volume {:.1}; {:.3} s",
+            summary.input_triangles,
+            summary.output_triangles,
+            summary.removed_interior_triangles,
+            summary.holes_closed,
+            summary.triangles_added,
+            if summary.closed { "closed 2-manifold" } else { "NOT closed" },
+            summary.euler_characteristic,
+            summary.volume,
+            summary.seconds
+        );
+        println!("wrote {} and {}", out.display(), json.display());
+    }
+    if !report.after.closed {
+        eprintln!(
+            "warning: the result is not closed ({} boundary edges, {} non-manifold edges)",
+            report.after.boundary_edges, report.after.nonmanifold_edges
+        );
     }
     Ok(())
 }

@@ -1,1 +1,343 @@
-//! Stage `trace` (skeleton: being implemented).
+//! Stage `trace` [seed 1.4.6, 1.4.7; reference §2.5]: streamlines of ∇p through the hex
+//! mesh, from seed points in both directions, joined bottom → top.
+//!
+//! ```text
+//! (HexMesh, ∇p as a GradientField) + seeds ─trace─▶ Streamlines ─complete_from_neighbours─▶ Streamlines
+//! ```
+//!
+//! * [`field`]: the [`GradientField`] trait and its implementations — the solution gradient
+//!   ("s" variant, ∇p from nodal p), the interpolated nodal gradient ("g" variant), and
+//!   [`AnalyticField`] for manufactured fields.
+//! * [`locate`]: Newton inversion of the element maps and the structured element search
+//!   (current element → neighbour in the direction of travel → the other 26 neighbours →
+//!   global search, counted).
+//! * [`integrate`]: Euler / RK4 on ∇p/|∇p| with step h, end detection at the bottom and top
+//!   planes with the last step clipped onto the plane.
+//! * [`complete`]: the seed's repair rule — a streamline that leaves the side shortly
+//!   before an end is completed from up to four neighbouring streamlines.
+//! * [`study`]: Euler vs RK4 error on a field with known (helical) streamlines.
+//!
+//! Invariants: every point of a streamline lies in the mesh (up to the ξ tolerance), except
+//! points appended by completion; a branch that reached an end plane ends exactly on it.
+//! Results do not depend on the thread count: seeds are located serially first, then each
+//! streamline is traced from its own seed element only.
+
+pub mod field;
+pub mod locate;
+mod integrate;
+pub mod complete;
+pub mod study;
+#[cfg(test)]
+mod tests;
+
+pub use complete::{CompletionParams, complete_from_neighbours};
+pub use field::{
+    AnalyticField, FieldError, GradientField, NodalGradientField, Order, SolutionGradient,
+};
+pub use locate::NewtonParams;
+pub use study::euler_rk4_study;
+
+use crate::geom::Point3;
+use integrate::{Tracer, TracerStats};
+use locate::{Geometry, Located, SearchStats};
+
+/// The time-stepping scheme along the normalized field d = ±∇p/|∇p| (arc length steps).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Integrator {
+    /// x ← x + h d(x): the seed's explicit Euler [1.4.7] (and the original's).
+    Euler,
+    /// Classical fourth-order Runge–Kutta on d: local error O(h⁵), global O(h⁴).
+    Rk4,
+}
+
+/// The planes that end streamlines: z = `z_bottom` and z = `z_top`, `z_bottom < z_top`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EndPlanes {
+    pub z_bottom: f64,
+    pub z_top: f64,
+}
+
+/// Tunables of [`trace`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct TraceParams {
+    /// Default [`Integrator::Rk4`]: at equal cost per length it is far more accurate than
+    /// the seed's Euler (see [`euler_rk4_study`]); Euler is kept for comparison.
+    pub integrator: Integrator,
+    /// Step width h in mesh units (arc length per step). Default 0.01, the seed's [1.4.6].
+    pub step: f64,
+    /// Steps per direction before giving up. Default 100 000, the original's order of
+    /// magnitude (reference §2.5 / §3.10). The original discards such a streamline; we keep
+    /// its points and report [`Termination::MaxSteps`].
+    pub max_steps: usize,
+    /// |∇p| below this ends a branch with [`Termination::Stagnation`] (units of p per mesh
+    /// unit). Default 1e-12: p runs from 0 to 1 over the muscle, so |∇p| ~ 1/length; the
+    /// original tests |g_x + g_y + g_z| < 1e-15 (a quirk, reference §2.5).
+    pub stagnation_threshold: f64,
+    pub newton: NewtonParams,
+    /// End planes; `None` = the lowest and highest node z of the mesh (bottom and top
+    /// slice of a stacked mesh).
+    pub planes: Option<EndPlanes>,
+    /// Seeds lie on an nx × ny grid (index j·nx + i): the first seed of a row starts its
+    /// search in the element of the previous row's first seed [seed 1.4.7]. `None`: every
+    /// seed starts in the previous seed's element.
+    pub seed_grid: Option<(usize, usize)>,
+    /// Allow `step` > shortest element edge, where tracing may skip elements (the seed:
+    /// "unsuited choices of h"). Default false → [`TraceError::StepTooLarge`].
+    pub allow_large_step: bool,
+    /// Worker threads; 0 = `std::thread::available_parallelism`. Results do not depend on it.
+    pub threads: usize,
+    /// Regula falsi iterations for clipping the last step onto an end plane. Default 4
+    /// (Euler needs 1; RK4's z(s) is nearly linear, 2–3 suffice).
+    pub clip_iterations: usize,
+    /// Clipping stops when |z − plane| ≤ `clip_tol`·h. Default 1e-12.
+    pub clip_tol: f64,
+}
+
+impl Default for TraceParams {
+    fn default() -> Self {
+        TraceParams {
+            integrator: Integrator::Rk4,
+            step: 0.01,
+            max_steps: 100_000,
+            stagnation_threshold: 1e-12,
+            newton: NewtonParams::default(),
+            planes: None,
+            seed_grid: None,
+            allow_large_step: false,
+            threads: 0,
+            clip_iterations: 4,
+            clip_tol: 1e-12,
+        }
+    }
+}
+
+/// Why one direction of a streamline stopped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Termination {
+    /// Reached the end plane; the last point lies exactly on it.
+    ReachedEnd,
+    /// The next point is outside the mesh (not appended). Seeds outside the mesh get this
+    /// in both directions and a streamline of the seed alone.
+    LeftDomain,
+    /// `max_steps` steps without reaching an end.
+    MaxSteps,
+    /// |∇p| fell below `stagnation_threshold`.
+    Stagnation,
+    /// The field returned a non-finite gradient (e.g. a degenerate element).
+    InvalidGradient,
+    /// Left the domain, then completed from neighbouring streamlines
+    /// ([`complete_from_neighbours`]); the completed part is not traced.
+    Completed,
+}
+
+/// One streamline, bottom → top.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Streamline {
+    /// The −∇p branch reversed, the seed, the +∇p branch.
+    pub points: Vec<Point3>,
+    pub seed_index: usize,
+    /// Termination of the −∇p branch (towards the bottom).
+    pub down: Termination,
+    /// Termination of the +∇p branch (towards the top).
+    pub up: Termination,
+}
+
+impl Streamline {
+    /// Whether both branches reached their end planes (or were completed).
+    pub fn is_complete(&self) -> bool {
+        let ok = |t| matches!(t, Termination::ReachedEnd | Termination::Completed);
+        ok(self.down) && ok(self.up)
+    }
+}
+
+/// Counters of a [`trace`] run.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct TraceStats {
+    /// Integration steps over all branches.
+    pub steps: u64,
+    /// Points found in the element of the previous point.
+    pub element_hits: u64,
+    /// Points found in one of the 26 neighbours.
+    pub neighbour_hits: u64,
+    /// Points accepted only within the ξ tolerance (on the mesh surface).
+    pub tolerance_hits: u64,
+    /// Global searches while tracing (0 for sane steps, seed 1.4.7).
+    pub global_searches: u64,
+    /// Global searches while locating seeds.
+    pub seed_global_searches: u64,
+    /// RK4 steps done as Euler steps because a stage left the mesh.
+    pub euler_fallbacks: u64,
+    /// Seeds outside the mesh, ascending.
+    pub seeds_outside: Vec<usize>,
+}
+
+/// The streamlines of [`trace`], in seed order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Streamlines {
+    pub lines: Vec<Streamline>,
+    pub stats: TraceStats,
+}
+
+/// Why tracing could not start.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum TraceError {
+    #[error(transparent)]
+    Field(#[from] FieldError),
+    #[error(
+        "step {step} is larger than the shortest element edge {min_edge}: tracing would skip \
+         elements (set allow_large_step to do it anyway)"
+    )]
+    StepTooLarge { step: f64, min_edge: f64 },
+    #[error("invalid parameter {name} = {value}: {why}")]
+    InvalidParam { name: &'static str, value: f64, why: &'static str },
+    #[error("seed {index} is not finite")]
+    NonFiniteSeed { index: usize },
+    #[error("{lines} streamlines do not fill a {nx}×{ny} seed grid")]
+    GridMismatch { lines: usize, nx: usize, ny: usize },
+}
+
+/// Traces the streamline of ∇p through every seed [seed 1.4.7].
+///
+/// From each seed x⁰ both branches are integrated, d = +∇p/|∇p| (up) and −∇p/|∇p|
+/// (down), with step h = `params.step` until an end plane, the mesh surface, a vanishing
+/// gradient or `max_steps`. Seeds outside the mesh are not an error: they yield a one-point
+/// streamline with [`Termination::LeftDomain`] both ways and are listed in
+/// [`TraceStats::seeds_outside`], so the fiber stage can repair them like any other failed
+/// streamline.
+pub fn trace(
+    field: &dyn GradientField,
+    seeds: &[Point3],
+    params: &TraceParams,
+) -> Result<Streamlines, TraceError> {
+    validate(params)?;
+    let geom = Geometry::new(field.mesh(), field.order())?;
+    if !params.allow_large_step && params.step > geom.min_edge {
+        return Err(TraceError::StepTooLarge { step: params.step, min_edge: geom.min_edge });
+    }
+    let planes = match params.planes {
+        Some(p) => (p.z_bottom, p.z_top),
+        None => geom.z_range(),
+    };
+    if !(planes.0 < planes.1) || !planes.0.is_finite() || !planes.1.is_finite() {
+        let why = "z_bottom must be finite and below a finite z_top";
+        return Err(TraceError::InvalidParam { name: "planes.z_bottom", value: planes.0, why });
+    }
+    if let Some(index) = seeds.iter().position(|s| !s.iter().all(|c| c.is_finite())) {
+        return Err(TraceError::NonFiniteSeed { index });
+    }
+    let mut seed_stats = SearchStats::default();
+    let located = locate_seeds(&geom, seeds, params, &mut seed_stats);
+    let threads = match params.threads {
+        0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+        t => t,
+    };
+    let chunk = located.len().div_ceil(threads.max(1)).max(1);
+    let results: Vec<(Vec<Streamline>, TracerStats)> = std::thread::scope(|s| {
+        let handles: Vec<_> = located
+            .chunks(chunk)
+            .enumerate()
+            .map(|(c, part)| {
+                let geom = &geom;
+                s.spawn(move || {
+                    let mut t =
+                        Tracer { geom, field, params, planes, stats: TracerStats::default() };
+                    let lines = part
+                        .iter()
+                        .enumerate()
+                        .map(|(q, loc)| {
+                            let index = c * chunk + q;
+                            match loc {
+                                Some(l) => t.streamline(l, index),
+                                None => outside(seeds[index], index),
+                            }
+                        })
+                        .collect();
+                    (lines, t.stats)
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
+            .collect()
+    });
+    let mut stats = TraceStats {
+        seed_global_searches: seed_stats.global_searches,
+        seeds_outside: (0..located.len()).filter(|&i| located[i].is_none()).collect(),
+        ..TraceStats::default()
+    };
+    let mut lines = Vec::with_capacity(seeds.len());
+    for (part, st) in results {
+        lines.extend(part);
+        stats.steps += st.steps;
+        stats.element_hits += st.search.element_hits;
+        stats.neighbour_hits += st.search.neighbour_hits;
+        stats.tolerance_hits += st.search.tolerance_hits;
+        stats.global_searches += st.search.global_searches;
+        stats.euler_fallbacks += st.euler_fallbacks;
+    }
+    Ok(Streamlines { lines, stats })
+}
+
+fn validate(p: &TraceParams) -> Result<(), TraceError> {
+    let bad = |name, value, why| Err(TraceError::InvalidParam { name, value, why });
+    let positive = "must be finite and positive";
+    if !(p.step > 0.0 && p.step.is_finite()) {
+        return bad("step", p.step, positive);
+    }
+    if p.max_steps == 0 {
+        return bad("max_steps", 0.0, "must be at least 1");
+    }
+    if !(p.stagnation_threshold >= 0.0) {
+        return bad("stagnation_threshold", p.stagnation_threshold, "must be ≥ 0");
+    }
+    if !(p.clip_tol >= 0.0) {
+        return bad("clip_tol", p.clip_tol, "must be ≥ 0");
+    }
+    let n = &p.newton;
+    for (name, value) in [
+        ("newton.residual_tol", n.residual_tol),
+        ("newton.xi_tol", n.xi_tol),
+        ("newton.xi_snap", n.xi_snap),
+    ] {
+        if !(value > 0.0 && value.is_finite()) {
+            return bad(name, value, positive);
+        }
+    }
+    Ok(())
+}
+
+/// Locates the seeds in order, each search starting in the element of the previous seed,
+/// or — for the first seed of a grid row — of the previous row's first seed [seed 1.4.7];
+/// the very first search starts in element (0, 0, 0), "the element with the lowest index".
+fn locate_seeds(
+    geom: &Geometry,
+    seeds: &[Point3],
+    params: &TraceParams,
+    stats: &mut SearchStats,
+) -> Vec<Option<Located>> {
+    let mut out: Vec<Option<Located>> = Vec::with_capacity(seeds.len());
+    let mut last = ([0usize; 3], [0.5; 3]);
+    for (s, &x) in seeds.iter().enumerate() {
+        let row_start = match params.seed_grid {
+            Some((nx, _)) if nx > 0 && s >= nx && s % nx == 0 => out[s - nx],
+            _ => None,
+        };
+        let hint = row_start.map_or(last, |l| (l.cell, l.xi));
+        let loc = geom.locate(x, hint, &params.newton, stats);
+        if let Some(l) = loc {
+            last = (l.cell, l.xi);
+        }
+        out.push(loc);
+    }
+    out
+}
+
+fn outside(seed: Point3, seed_index: usize) -> Streamline {
+    Streamline {
+        points: vec![seed],
+        seed_index,
+        down: Termination::LeftDomain,
+        up: Termination::LeftDomain,
+    }
+}

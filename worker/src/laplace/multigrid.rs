@@ -185,7 +185,8 @@ impl Preconditioner for Multigrid {
 /// The mesh of every second node in the flagged directions.
 fn subsample(mesh: &HexMesh, coarsen: [bool; 3]) -> HexMesh {
     let s = coarsen.map(|c| if c { 2 } else { 1 });
-    let (nx, ny, nz) = ((mesh.nx - 1) / s[0] + 1, (mesh.ny - 1) / s[1] + 1, (mesh.nz - 1) / s[2] + 1);
+    let (nx, ny, nz) =
+        ((mesh.nx - 1) / s[0] + 1, (mesh.ny - 1) / s[1] + 1, (mesh.nz - 1) / s[2] + 1);
     let mut nodes = Vec::with_capacity(nx * ny * nz);
     for k in 0..nz {
         for j in 0..ny {

@@ -35,10 +35,8 @@ impl Q2Operator {
             for (x, &g) in xs.iter_mut().zip(nodes) {
                 *x = mesh.nodes[g as usize];
             }
-            shape::stiffness(&rule, &xs, &mut full).map_err(|det| Inverted {
-                element: (e % ex, (e / ex) % ey, e / (ex * ey)),
-                det,
-            })?;
+            shape::stiffness(&rule, &xs, &mut full)
+                .map_err(|det| Inverted { element: (e % ex, (e / ex) % ey, e / (ex * ey)), det })?;
             for a in 0..27 {
                 k.extend_from_slice(&full[a * 27 + a..a * 27 + 27]);
             }

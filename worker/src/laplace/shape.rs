@@ -108,9 +108,21 @@ pub(super) fn invert(j: &[[f64; 3]; 3]) -> (f64, [[f64; 3]; 3]) {
     let det = j[0][0] * c00 + j[0][1] * c01 + j[0][2] * c02;
     let s = 1.0 / det;
     let inv = [
-        [c00 * s, (j[0][2] * j[2][1] - j[0][1] * j[2][2]) * s, (j[0][1] * j[1][2] - j[0][2] * j[1][1]) * s],
-        [c01 * s, (j[0][0] * j[2][2] - j[0][2] * j[2][0]) * s, (j[0][2] * j[1][0] - j[0][0] * j[1][2]) * s],
-        [c02 * s, (j[0][1] * j[2][0] - j[0][0] * j[2][1]) * s, (j[0][0] * j[1][1] - j[0][1] * j[1][0]) * s],
+        [
+            c00 * s,
+            (j[0][2] * j[2][1] - j[0][1] * j[2][2]) * s,
+            (j[0][1] * j[1][2] - j[0][2] * j[1][1]) * s,
+        ],
+        [
+            c01 * s,
+            (j[0][0] * j[2][2] - j[0][2] * j[2][0]) * s,
+            (j[0][2] * j[1][0] - j[0][0] * j[1][2]) * s,
+        ],
+        [
+            c02 * s,
+            (j[0][1] * j[2][0] - j[0][0] * j[2][1]) * s,
+            (j[0][0] * j[1][1] - j[0][1] * j[1][0]) * s,
+        ],
     ];
     (det, inv)
 }
@@ -128,7 +140,6 @@ pub(super) fn phys_grad(inv: &[[f64; 3]; 3], d: &[f64; 3]) -> [f64; 3] {
 /// Precomputed reference shape data at the points of a tensor Gauss rule.
 #[derive(Debug, Clone)]
 pub(super) struct Rule {
-    pub q: usize,
     pub nloc: usize,
     pub weights: Vec<f64>,
     pub points: Vec<[f64; 3]>,
@@ -141,7 +152,6 @@ impl Rule {
     pub fn new(q: usize, g: usize) -> Rule {
         let (p, w) = gauss_1d(g);
         let mut r = Rule {
-            q,
             nloc: (q + 1).pow(3),
             weights: Vec::new(),
             points: Vec::new(),
@@ -244,7 +254,13 @@ pub(super) fn gather(
 
 /// ∇p at reference point ξ of the element at lattice origin `o`: ∇p = J⁻ᵀ Σ_a p_a ∇_ξN_a.
 /// NaN components if det J = 0 there.
-pub(super) fn gradient_in(mesh: &HexMesh, q: usize, values: &[f64], o: [usize; 3], xi: [f64; 3]) -> Vector3 {
+pub(super) fn gradient_in(
+    mesh: &HexMesh,
+    q: usize,
+    values: &[f64],
+    o: [usize; 3],
+    xi: [f64; 3],
+) -> Vector3 {
     let mut idx = [0usize; MAX_LOCAL];
     let mut xs = [Point3::origin(); MAX_LOCAL];
     let nl = gather(mesh, q, o, &mut idx, &mut xs);

@@ -134,13 +134,7 @@ impl Stencil {
 
 /// Calls f(slot, neighbour index) for the in-grid neighbours of node (i, j, k), itself included.
 #[inline]
-fn for_neighbours(
-    dims: [usize; 3],
-    i: usize,
-    j: usize,
-    k: usize,
-    mut f: impl FnMut(usize, usize),
-) {
+fn for_neighbours(dims: [usize; 3], i: usize, j: usize, k: usize, mut f: impl FnMut(usize, usize)) {
     let [nx, ny, nz] = dims;
     for kk in k.saturating_sub(1)..=(k + 1).min(nz - 1) {
         for jj in j.saturating_sub(1)..=(j + 1).min(ny - 1) {

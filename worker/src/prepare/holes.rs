@@ -19,8 +19,8 @@ pub struct HoleParams {
     /// holes have 3–6 edges (measured); a muscle's open ends would have ≈ 80.
     pub max_edges: usize,
     /// A loop is closed only if its vertices deviate from their least-squares plane by at
-    /// most `planarity`·(loop perimeter). Default 0.1, measured: the biceps' holes reach
-    /// about 0.05.
+    /// most `planarity`·(loop perimeter). Default 0.1; measured on the biceps: the 3-edge
+    /// holes are planar, the 6-edge hole deviates 0.034 mm on a 23.7 mm perimeter (0.0015).
     pub planarity: f64,
     /// If the result is closed and consistently oriented but encloses a negative volume
     /// (normals inward), reverse every triangle. Default true: `left_biceps_brachii.stl`'s

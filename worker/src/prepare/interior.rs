@@ -15,7 +15,8 @@ pub const ORIGINAL_DIRECTIONS: [[f64; 3]; 4] =
 
 /// The directions the seed's text gives [seed 1.3.3]: (±1, ±1, 1/3) — four rays all pointing
 /// upwards, with x and y radial and z along the muscle. The implementation used
-/// [`ORIGINAL_DIRECTIONS`]; this alternative is kept for comparison.
+/// [`ORIGINAL_DIRECTIONS`]; this alternative is kept for comparison. On
+/// `left_biceps_brachii.stl` it flags 2159 triangles instead of the original's 2124.
 pub const SEED_DIRECTIONS: [[f64; 3]; 4] = [
     [1.0, 1.0, 1.0 / 3.0],
     [1.0, -1.0, 1.0 / 3.0],

@@ -77,7 +77,8 @@ impl Transform {
     pub fn inverse(&self) -> Option<Transform> {
         let m = self.matrix();
         let scale = m.norm().powi(3);
-        if !(m.determinant().abs() > 1e-14 * scale) {
+        let det = m.determinant().abs();
+        if !(det.is_finite() && scale.is_finite()) || det <= 1e-14 * scale {
             return None;
         }
         let inv = m.try_inverse()?;
@@ -235,7 +236,7 @@ pub enum AlignError {
 /// [`Transform::inverse`] undoes it.
 pub fn align_z(surface: &Surface) -> Result<(Surface, Alignment), AlignError> {
     let (area, m, c) = area_moments(surface);
-    if !(area > 0.0) {
+    if !(area.is_finite() && area > 0.0) {
         return Err(AlignError::ZeroArea);
     }
     let eig = nalgebra::SymmetricEigen::new(c);
@@ -286,7 +287,7 @@ fn area_moments(surface: &Surface) -> (f64, Vector3, Matrix3) {
             + s * s.transpose())
             * (a / 12.0);
     }
-    if !(area > 0.0) {
+    if !(area.is_finite() && area > 0.0) {
         return (0.0, o, Matrix3::zeros());
     }
     let mean = first / area;
@@ -342,8 +343,8 @@ mod tests {
         let got = Vector3::from(info.axis);
         let angle = got.dot(&want).clamp(-1.0, 1.0).acos().to_degrees();
         // The cross-sections are horizontal, not normal to the axis (a sheared tube), so the
-        // principal axis differs slightly from the centre line: ≈ 0.5° measured.
-        assert!(angle < 1.5, "axis off by {angle}°");
+        // principal axis differs slightly from the centre line: 0.33° measured.
+        assert!(angle < 1.0, "axis off by {angle}°");
         // After alignment the principal axis is z and the volume is unchanged.
         let (_, again) = align_z(&aligned).unwrap();
         assert!(Vector3::from(again.axis).dot(&Vector3::z()) > 1.0 - 1e-10);

@@ -174,7 +174,9 @@ pub struct AnalyticField<'a, F> {
 
 impl<F> std::fmt::Debug for AnalyticField<'_, F> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("AnalyticField").field("mesh", &(self.mesh.nx, self.mesh.ny, self.mesh.nz)).finish()
+        f.debug_struct("AnalyticField")
+            .field("mesh", &(self.mesh.nx, self.mesh.ny, self.mesh.nz))
+            .finish()
     }
 }
 
@@ -242,21 +244,22 @@ impl ElementBasis {
     /// `None` if `cell` is not an element of `order` on `mesh`.
     pub fn new(mesh: &HexMesh, order: Order, cell: [usize; 3], xi: [f64; 3]) -> Option<Self> {
         let dims = order.cells(mesh);
-        if (0..3).any(|a| cell[a] >= dims[a]) || mesh.nodes.len() != mesh.nx * mesh.ny * mesh.nz
-        {
+        if (0..3).any(|a| cell[a] >= dims[a]) || mesh.nodes.len() != mesh.nx * mesh.ny * mesh.nz {
             return None;
         }
         let m = order.nodes_per_edge();
         let base = cell.map(|c| c * (m - 1));
         let [(vx, dx), (vy, dy), (vz, dz)] = xi.map(|t| lagrange(order, t));
-        let mut b = ElementBasis { n: m * m * m, nodes: [0; 27], value: [0.0; 27], grad: [[0.0; 3]; 27] };
+        let mut b =
+            ElementBasis { n: m * m * m, nodes: [0; 27], value: [0.0; 27], grad: [[0.0; 3]; 27] };
         let mut c = 0;
         for k in 0..m {
             for j in 0..m {
                 for i in 0..m {
                     b.nodes[c] = mesh.index(base[0] + i, base[1] + j, base[2] + k);
                     b.value[c] = vx[i] * vy[j] * vz[k];
-                    b.grad[c] = [dx[i] * vy[j] * vz[k], vx[i] * dy[j] * vz[k], vx[i] * vy[j] * dz[k]];
+                    b.grad[c] =
+                        [dx[i] * vy[j] * vz[k], vx[i] * dy[j] * vz[k], vx[i] * vy[j] * dz[k]];
                     c += 1;
                 }
             }
@@ -266,7 +269,8 @@ impl ElementBasis {
 
     /// x(ξ) = Σ N_c X_c.
     pub fn point(&self, mesh: &HexMesh) -> Point3 {
-        let s: Vector3 = (0..self.n).map(|c| mesh.nodes[self.nodes[c]].coords * self.value[c]).sum();
+        let s: Vector3 =
+            (0..self.n).map(|c| mesh.nodes[self.nodes[c]].coords * self.value[c]).sum();
         Point3::from(s)
     }
 

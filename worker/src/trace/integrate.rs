@@ -96,7 +96,13 @@ impl Tracer<'_> {
     /// RK4 x + h/6 (k1 + 2k2 + 2k3 + k4) with k2 = d(x + h/2 k1), k3 = d(x + h/2 k2),
     /// k4 = d(x + h k3). An RK4 stage outside the mesh (near its surface) makes this step an
     /// Euler step, which needs the field only at x.
-    fn advance(&mut self, cur: &Located, k1: Vector3, h: f64, sign: f64) -> Result<Point3, Termination> {
+    fn advance(
+        &mut self,
+        cur: &Located,
+        k1: Vector3,
+        h: f64,
+        sign: f64,
+    ) -> Result<Point3, Termination> {
         let euler = cur.x + k1 * h;
         if self.params.integrator == Integrator::Euler || h == 0.0 {
             return Ok(euler);
@@ -133,7 +139,14 @@ impl Tracer<'_> {
     /// z(x_s) = plane, by regula falsi on s starting from the linear interpolation of the
     /// crossing (exact in one iteration for Euler, whose step is linear in s), then z set to
     /// the plane exactly.
-    fn clip(&mut self, cur: &Located, k1: Vector3, sign: f64, next: Point3, plane: f64) -> Result<Point3, Termination> {
+    fn clip(
+        &mut self,
+        cur: &Located,
+        k1: Vector3,
+        sign: f64,
+        next: Point3,
+        plane: f64,
+    ) -> Result<Point3, Termination> {
         let (mut lo, mut f_lo) = (0.0, cur.x.z - plane);
         let (mut hi, mut f_hi) = (self.params.step, next.z - plane);
         let mut best = next;

@@ -108,12 +108,12 @@ impl<'m> Geometry<'m> {
                 }
             }
         }
-        let size = boxes.iter().map(|(lo, hi)| (hi - lo).norm()).collect();
+        let size: Vec<f64> = boxes.iter().map(|(lo, hi)| (hi - lo).norm()).collect();
         let mut bounds = (mesh.nodes[0], mesh.nodes[0]);
         for p in &mesh.nodes {
             bounds = (bounds.0.inf(p), bounds.1.sup(p));
         }
-        let pad = Vector3::repeat((bounds.1 - bounds.0).norm() * Q2_BOX_MARGIN);
+        let pad = Vector3::repeat(size.iter().fold(0.0, |a: f64, &b| a.max(b)) * box_margin(order));
         let bounds = (bounds.0 - pad, bounds.1 + pad);
         Ok(Geometry { mesh, order, dims, boxes, size, min_edge: min_edge(mesh, m - 1), bounds })
     }
@@ -131,7 +131,13 @@ impl<'m> Geometry<'m> {
     /// Newton's method for x(ξ) = p in `cell` from `guess`: ξ ← ξ − J(ξ)⁻¹ (x(ξ) − p),
     /// iterates kept in [`XI_BOX`]. Returns the last iterate and whether the residual fell
     /// below `residual_tol` · element size.
-    fn newton(&self, cell: [usize; 3], p: Point3, guess: [f64; 3], np: &NewtonParams) -> ([f64; 3], bool) {
+    fn newton(
+        &self,
+        cell: [usize; 3],
+        p: Point3,
+        guess: [f64; 3],
+        np: &NewtonParams,
+    ) -> ([f64; 3], bool) {
         let tol = np.residual_tol * self.size[self.flat(cell)];
         let mut xi = guess;
         for it in 0..=np.max_iterations {
@@ -204,19 +210,41 @@ impl<'m> Geometry<'m> {
             stats.tolerance_hits += 1;
             return tolerated;
         }
-        let (lo, hi) = self.bounds;
-        if !(lo.x..=hi.x).contains(&p.x) || !(lo.y..=hi.y).contains(&p.y) || !(lo.z..=hi.z).contains(&p.z) {
+        if self.exits_through_surface(cell, xi, np.xi_snap) || !self.in_bounds(p) {
             return None;
         }
         stats.global_searches += 1;
         self.global(p, np)
     }
 
+    /// Whether the ξ overshoot from `cell` points through a boundary face of the element
+    /// grid, i.e. towards a neighbour that does not exist. Then a point found in none of the
+    /// 27 elements has left the mesh through its surface — with a step no longer than the
+    /// shortest edge it cannot have skipped elements — and needs no global search.
+    fn exits_through_surface(&self, cell: [usize; 3], xi: [f64; 3], snap: f64) -> bool {
+        (0..3).any(|a| {
+            (xi[a] < -snap && cell[a] == 0) || (xi[a] > 1.0 + snap && cell[a] + 1 == self.dims[a])
+        })
+    }
+
+    fn in_bounds(&self, p: Point3) -> bool {
+        let (lo, hi) = self.bounds;
+        (0..3).all(|a| p[a] >= lo[a] && p[a] <= hi[a])
+    }
+
     /// The existing neighbours of `cell` as offsets, best first: the neighbour the ξ
     /// overshoot points to (each component −1 if ξ < 0, +1 if ξ > 1), then the others by
     /// decreasing cosine between the offset and ξ − (½,½,½), ties in fixed (k, j, i) order.
     fn neighbour_order(&self, cell: [usize; 3], xi: [f64; 3], snap: f64) -> [Option<[i64; 3]>; 26] {
-        let toward = xi.map(|v| if v < -snap { -1 } else if v > 1.0 + snap { 1 } else { 0 });
+        let toward = xi.map(|v| {
+            if v < -snap {
+                -1
+            } else if v > 1.0 + snap {
+                1
+            } else {
+                0
+            }
+        });
         let v = Vector3::new(xi[0] - 0.5, xi[1] - 0.5, xi[2] - 0.5);
         let mut cands: [(i32, f64, Option<[i64; 3]>); 26] = [(0, 0.0, None); 26];
         let mut n = 0;
@@ -241,10 +269,7 @@ impl<'m> Geometry<'m> {
     /// Global search: every element whose (widened) bounding box holds `p`, nearest box
     /// centre first, Newton from ξ = ½.
     fn global(&self, p: Point3, np: &NewtonParams) -> Option<Located> {
-        let margin_frac = match self.order {
-            Order::Q1 => np.xi_tol,
-            Order::Q2 => Q2_BOX_MARGIN,
-        };
+        let margin_frac = box_margin(self.order);
         let mut cands: Vec<(f64, usize)> = Vec::new();
         for (e, (lo, hi)) in self.boxes.iter().enumerate() {
             let pad = Vector3::repeat(self.size[e] * margin_frac);
@@ -256,7 +281,11 @@ impl<'m> Geometry<'m> {
         cands.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
         let mut tolerated = None;
         for &(_, e) in &cands {
-            let cell = [e % self.dims[0], (e / self.dims[0]) % self.dims[1], e / (self.dims[0] * self.dims[1])];
+            let cell = [
+                e % self.dims[0],
+                (e / self.dims[0]) % self.dims[1],
+                e / (self.dims[0] * self.dims[1]),
+            ];
             let (xi, conv) = self.newton(cell, p, [0.5; 3], np);
             let hit = Located { x: p, cell, xi: xi.map(|v| v.clamp(0.0, 1.0)) };
             match Self::fit(&xi, conv, np) {
@@ -266,6 +295,17 @@ impl<'m> Geometry<'m> {
             }
         }
         tolerated
+    }
+}
+
+/// Widening of element bounding boxes, as a fraction of their diagonal, that surely holds
+/// the element: trilinear elements lie in their corners' convex hull (the margin only covers
+/// the ξ tolerance, 1e-4 = `NewtonParams::xi_tol`'s default and far above it); see
+/// [`Q2_BOX_MARGIN`] for triquadratic ones.
+fn box_margin(order: Order) -> f64 {
+    match order {
+        Order::Q1 => 1e-3,
+        Order::Q2 => Q2_BOX_MARGIN,
     }
 }
 

@@ -57,3 +57,37 @@ fn study_writes_the_table_csv_and_svg() {
     let table = String::from_utf8_lossy(&o.stdout);
     assert!(table.contains("circle2") && table.contains("square1"), "{table}");
 }
+
+#[test]
+fn surface_cleans_the_atlas_export_into_a_closed_biceps() {
+    let dir = Scratch::new("surface");
+    let out = dir.path("clean.stl");
+    let s = data("left_biceps_brachii.stl");
+    let o = worker(&[
+        "surface",
+        "--surface",
+        s.to_str().unwrap(),
+        "--remove-interior",
+        "--close-holes",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let report = std::fs::read_to_string(dir.path("clean.stl.json")).unwrap();
+    assert_eq!(json_number(&report, "removed_interior_triangles"), 2124.0, "{report}");
+    assert_eq!(json_number(&report, "output_triangles"), 3840.0, "{report}");
+    assert!(report.contains("\"closed\": true"), "{report}");
+    // The cleaned surface meshes like biceps_full (z shifted by −635).
+    let o = worker(&[
+        "mesh3d",
+        "--surface",
+        out.to_str().unwrap(),
+        "--z-range",
+        "-563:-415",
+        "--out",
+        dir.path("m").to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let q = std::fs::read_to_string(dir.path("m/quality.json")).unwrap();
+    assert_eq!(json_number(&q, "inverted_elements"), 0.0, "{q}");
+}
