@@ -86,6 +86,55 @@ pub fn mesher(spec: &JobSpec, repeat: usize) -> Vec<BenchRow> {
     rows
 }
 
+/// Interior-triangle removal and hole closing on the atlas export (`left_biceps_brachii.stl`),
+/// compared with `full` (`biceps_full.stl`) if given.
+pub fn surface_repair(left: &Path, full: Option<&Path>, repeat: usize) -> Vec<BenchRow> {
+    let runs: Vec<_> =
+        (0..repeat.max(1)).map(|_| crate::prepare::benchmark_left_biceps(left, full)).collect();
+    let ok: Vec<_> = runs.iter().filter_map(|r| r.as_ref().ok()).collect();
+    let Some(last) = ok.last() else {
+        let e = runs.into_iter().find_map(|r| r.err()).map(|e| e.to_string()).unwrap_or_default();
+        return vec![BenchRow {
+            name: "surface repair".into(),
+            min: f64::NAN,
+            median: f64::NAN,
+            max: f64::NAN,
+            note: format!("failed: {e}"),
+        }];
+    };
+    let stats = |f: &dyn Fn(&crate::prepare::BicepsBenchmark) -> f64| {
+        let mut v: Vec<f64> = ok.iter().map(|r| f(r)).collect();
+        v.sort_by(f64::total_cmp);
+        (v[0], v[v.len() / 2], v[v.len() - 1])
+    };
+    let (a, b, c) = stats(&|r| r.removal_seconds);
+    let (d, e, f) = stats(&|r| r.closing_seconds);
+    let hd =
+        last.hausdorff_to_full.as_ref().map_or("-".to_string(), |h| format!("{:.4}", h.distance));
+    vec![
+        BenchRow {
+            name: "interior removal, 4-ray rule (left_biceps_brachii)".into(),
+            min: a,
+            median: b,
+            max: c,
+            note: format!(
+                "removed {} of {}, kept {}",
+                last.removed, last.input_triangles, last.kept
+            ),
+        },
+        BenchRow {
+            name: "hole closing".into(),
+            min: d,
+            median: e,
+            max: f,
+            note: format!(
+                "{} holes, +{} triangles, closed {}, χ {}, Hausdorff to biceps_full {hd} mm",
+                last.holes, last.triangles_added, last.closed, last.euler_characteristic
+            ),
+        },
+    ]
+}
+
 /// The rows as an aligned table.
 pub fn table(rows: &[BenchRow]) -> String {
     let mut s = format!(

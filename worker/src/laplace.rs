@@ -243,7 +243,10 @@ pub fn solve_dirichlet_all(
         return Err(LaplaceError::InvalidParams("non-finite boundary data".into()));
     }
     let load = vec![0.0; x.len()];
-    solve_system(mesh, params, FixedSet::AllBoundary, x, &load, start)
+    let (.., ab, at) = shape::face_integrals(&mesh, params.element.order());
+    let mut p = solve_system(mesh, params, FixedSet::AllBoundary, x, &load, start)?;
+    (p.info.area_bottom, p.info.area_top) = (ab, at);
+    Ok(p)
 }
 
 /// Subdivides every hexahedron r³ times: new node (X, Y, Z) lies in old cell

@@ -106,6 +106,10 @@ enum Command {
         /// The surface for the mesher benchmark.
         #[arg(long)]
         surface: PathBuf,
+        /// The atlas export with interior triangles, for the surface-repair benchmark
+        /// (e.g. left_biceps_brachii.stl); compared with --surface.
+        #[arg(long)]
+        atlas: Option<PathBuf>,
         /// Runs per workload.
         #[arg(long, default_value_t = 10)]
         repeat: usize,
@@ -329,10 +333,13 @@ fn run(cli: &Cli) -> Result<()> {
             };
             prepare_surface(cli.quiet, surface, &params, out)?;
         }
-        Command::Bench { surface, repeat } => {
+        Command::Bench { surface, atlas, repeat } => {
             let spec = JobSpec::new(surface.to_string_lossy());
             job::load_surface(&spec, Path::new("."))?;
-            let rows = myomesh_worker::bench::mesher(&spec, *repeat);
+            let mut rows = myomesh_worker::bench::mesher(&spec, *repeat);
+            if let Some(a) = atlas {
+                rows.extend(myomesh_worker::bench::surface_repair(a, Some(surface), *repeat));
+            }
             println!("{}", myomesh_worker::bench::table(&rows));
         }
         Command::Demo { shape, out } => demo(cli.quiet, shape, out, &display)?,

@@ -239,8 +239,9 @@ pub fn trace(
             .map(|(c, part)| {
                 let geom = &geom;
                 s.spawn(move || {
-                    let mut t =
-                        Tracer { geom, field, params, planes, stats: TracerStats::default() };
+                    let near = params.step <= geom.min_edge;
+                    let stats = TracerStats::default();
+                    let mut t = Tracer { geom, field, params, planes, near, stats };
                     let lines = part
                         .iter()
                         .enumerate()
@@ -324,7 +325,7 @@ fn locate_seeds(
             _ => None,
         };
         let hint = row_start.map_or(last, |l| (l.cell, l.xi));
-        let loc = geom.locate(x, hint, &params.newton, stats);
+        let loc = geom.locate(x, hint, false, &params.newton, stats);
         if let Some(l) = loc {
             last = (l.cell, l.xi);
         }

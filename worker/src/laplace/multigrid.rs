@@ -206,7 +206,7 @@ fn weights(f: usize, coarsened: bool) -> ([(usize, f64); 2], usize) {
     } else if f % 2 == 0 {
         ([(f / 2, 1.0), (0, 0.0)], 1)
     } else {
-        ([((f - 1) / 2, 0.5), ((f + 1) / 2, 0.5)], 2)
+        ([(f / 2, 0.5), (f / 2 + 1, 0.5)], 2)
     }
 }
 

@@ -23,6 +23,8 @@ pub(crate) struct Tracer<'a> {
     pub params: &'a TraceParams,
     /// End planes z_bottom < z_top.
     pub planes: (f64, f64),
+    /// The step is no longer than the shortest element edge (see [`Geometry::locate`]).
+    pub near: bool,
     pub stats: TracerStats,
 }
 
@@ -66,7 +68,13 @@ impl Tracer<'_> {
                 };
             }
             let hint = (cur.cell, cur.xi);
-            match self.geom.locate(next, hint, &self.params.newton, &mut self.stats.search) {
+            match self.geom.locate(
+                next,
+                hint,
+                self.near,
+                &self.params.newton,
+                &mut self.stats.search,
+            ) {
                 Some(loc) => {
                     pts.push(next);
                     cur = loc;
@@ -112,7 +120,8 @@ impl Tracer<'_> {
             let c = if s == 3 { h } else { 0.5 * h };
             let x = cur.x + ks[s - 1] * c;
             let hint = (cur.cell, cur.xi);
-            match self.geom.locate(x, hint, &self.params.newton, &mut self.stats.search) {
+            match self.geom.locate(x, hint, self.near, &self.params.newton, &mut self.stats.search)
+            {
                 Some(loc) => ks[s] = self.direction(&loc, sign)?,
                 None => {
                     self.stats.euler_fallbacks += 1;

@@ -174,10 +174,14 @@ impl<'m> Geometry<'m> {
 
     /// Locates `p`, starting in `hint` (element and a ξ guess), then the 26 neighbours of
     /// the hint ordered by plausibility, then all elements. `None`: `p` is outside the mesh.
+    /// `near`: `p` is at most one shortest element edge from the hint element (a sane
+    /// step), so a point that overshoots through the mesh surface and is in none of the 27
+    /// elements is outside without a global search.
     pub fn locate(
         &self,
         p: Point3,
         hint: ([usize; 3], [f64; 3]),
+        near: bool,
         np: &NewtonParams,
         stats: &mut SearchStats,
     ) -> Option<Located> {
@@ -210,7 +214,7 @@ impl<'m> Geometry<'m> {
             stats.tolerance_hits += 1;
             return tolerated;
         }
-        if self.exits_through_surface(cell, xi, np.xi_snap) || !self.in_bounds(p) {
+        if (near && self.exits_through_surface(cell, xi, np.xi_snap)) || !self.in_bounds(p) {
             return None;
         }
         stats.global_searches += 1;

@@ -122,13 +122,13 @@ fn newton_inverts_distorted_elements() {
                 0.05 + 0.9 * ((q * 3) % 5) as f64 / 4.0,
             ];
             let x = ElementBasis::new(&m, order, cell, xi).unwrap().point(&m);
-            let loc = geom.locate(x, hint, &NewtonParams::default(), &mut stats).unwrap();
+            let loc = geom.locate(x, hint, false, &NewtonParams::default(), &mut stats).unwrap();
             assert_eq!(loc.cell, cell, "{order:?} point {q}");
             assert!((0..3).all(|a| (loc.xi[a] - xi[a]).abs() < 1e-8), "{order:?} point {q}");
             hint = (loc.cell, loc.xi);
         }
         let outside = Point3::new(1.5, 0.5, 0.5);
-        assert!(geom.locate(outside, hint, &NewtonParams::default(), &mut stats).is_none());
+        assert!(geom.locate(outside, hint, false, &NewtonParams::default(), &mut stats).is_none());
     }
 }
 
@@ -136,11 +136,11 @@ fn newton_inverts_distorted_elements() {
 fn straight_box_gives_exact_vertical_lines() {
     let m = box_mesh([6, 6, 11], [1.0, 1.0, 2.0]);
     let field = SolutionGradient::new(&m, Order::Q1, values(&m, |x| x.z)).unwrap();
-    let seeds = seed_grid(4, 0.1, 0.9, 1.0);
+    let seeds = seed_grid(5, 0.1, 0.9, 1.0);
     for integrator in [Integrator::Euler, Integrator::Rk4] {
-        let p = TraceParams { seed_grid: Some((4, 4)), ..params(integrator, 0.01) };
+        let p = TraceParams { seed_grid: Some((5, 5)), ..params(integrator, 0.01) };
         let r = trace(&field, &seeds, &p).unwrap();
-        assert_eq!(r.lines.len(), 16);
+        assert_eq!(r.lines.len(), 25);
         for (line, seed) in r.lines.iter().zip(&seeds) {
             assert!(max_sideways(line, *seed) < 1e-12);
             assert_eq!((line.down, line.up), (Termination::ReachedEnd, Termination::ReachedEnd));
@@ -152,7 +152,7 @@ fn straight_box_gives_exact_vertical_lines() {
             );
         }
         assert_eq!(r.stats.global_searches, 0);
-        assert_eq!(r.stats.seed_global_searches, 0);
+        assert_eq!(r.stats.seed_global_searches, 1, "only the first seed, from element 0");
         assert!(r.stats.seeds_outside.is_empty());
     }
 }
@@ -177,7 +177,7 @@ fn distorted_box_keeps_vertical_lines_and_local_search() {
                 assert_eq!(line.points.last().unwrap().z, 2.0);
             }
             assert_eq!(r.stats.global_searches, 0, "field {f} {integrator:?}");
-            assert_eq!(r.stats.seed_global_searches, 0, "field {f} {integrator:?}");
+            assert_eq!(r.stats.seed_global_searches, 1, "field {f} {integrator:?}");
             assert!(r.stats.neighbour_hits > 0);
         }
     }
