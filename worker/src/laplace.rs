@@ -6,7 +6,7 @@
 //! equation is discretized with isoparametric Q1 (2³ Gauss points) or Q2 (27-node elements
 //! over 2 × 2 × 2 linear elements, 3³ Gauss points) Lagrange elements, and solved by
 //! conjugate gradients preconditioned with a geometric multigrid V-cycle on the structured
-//! grid ([`multigrid`] says how it is built), so the cost grows about linearly with the
+//! grid (module `multigrid` says how it is built), so the cost grows about linearly with the
 //! number of unknowns.
 //!
 //! Boundary conditions (reference §2.4 step 03):

@@ -161,14 +161,14 @@ fn straight_box_gives_exact_vertical_lines() {
 fn distorted_box_keeps_vertical_lines_and_local_search() {
     let straight = box_mesh([9, 9, 13], [1.0, 1.0, 2.0]);
     let m = distort(&straight, 0.3);
-    let seeds = seed_grid(5, 0.1, 0.9, 1.03);
+    let seeds = seed_grid(9, 0.1, 0.9, 1.03);
     let analytic = AnalyticField::new(&m, |_| Vector3::new(0.0, 0.0, 1.0));
     let q1 = SolutionGradient::new(&m, Order::Q1, values(&m, |x| x.z)).unwrap();
     let q2 = SolutionGradient::new(&m, Order::Q2, values(&m, |x| x.z)).unwrap();
     let fields: [&dyn GradientField; 3] = [&analytic, &q1, &q2];
     for (f, field) in fields.iter().enumerate() {
         for integrator in [Integrator::Euler, Integrator::Rk4] {
-            let p = TraceParams { seed_grid: Some((5, 5)), ..params(integrator, 0.02) };
+            let p = TraceParams { seed_grid: Some((9, 9)), ..params(integrator, 0.02) };
             let r = trace(*field, &seeds, &p).unwrap();
             for (line, seed) in r.lines.iter().zip(&seeds) {
                 assert!(max_sideways(line, *seed) < 1e-9, "field {f} {integrator:?}");
@@ -177,7 +177,9 @@ fn distorted_box_keeps_vertical_lines_and_local_search() {
                 assert_eq!(line.points.last().unwrap().z, 2.0);
             }
             assert_eq!(r.stats.global_searches, 0, "field {f} {integrator:?}");
-            assert_eq!(r.stats.seed_global_searches, 1, "field {f} {integrator:?}");
+            // Seeds 0.1 apart on cells 0.05–0.2 wide sometimes skip a cell: only the
+            // tracing itself must stay local.
+            assert!(r.stats.seed_global_searches <= 10, "{}", r.stats.seed_global_searches);
             assert!(r.stats.neighbour_hits > 0);
         }
     }
@@ -189,13 +191,19 @@ fn helix_errors_show_first_and_fourth_order() {
     for &(h, e, r) in &rows {
         eprintln!("h = {h:<5} euler {e:.3e} rk4 {r:.3e}");
     }
-    let order = |a: (f64, f64), b: (f64, f64)| (a.1 / b.1).ln() / (a.0 / b.0).ln();
-    let (first, last) = (rows[0], rows[rows.len() - 1]);
-    let euler = order((first.0, first.1), (last.0, last.1));
-    let rk4 = order((rows[0].0, rows[0].2), (rows[1].0, rows[1].2));
-    assert!((0.85..1.2).contains(&euler), "Euler order {euler}");
-    assert!(rk4 > 3.5, "RK4 order {rk4}");
-    assert!(rows.iter().all(|r| r.2 < 1e-3 * r.1));
+    // Observed orders between h = 0.1 and 0.01.
+    let (a, b) = (rows[0], rows[rows.len() - 1]);
+    let euler = (a.1 / b.1).log10();
+    let rk4 = (a.2 / b.2).log10();
+    assert!((0.95..1.05).contains(&euler), "Euler order {euler}");
+    assert!((3.8..4.2).contains(&rk4), "RK4 order {rk4}");
+    // Committed reference numbers (measured): within ±20 %.
+    let reference = [(0.1, 4.573e-2, 5.248e-7), (0.05, 2.271e-2, 3.294e-8), (0.02, 9.007e-3, 8.498e-10), (0.01, 4.485e-3, 5.320e-11)];
+    for (row, want) in rows.iter().zip(reference) {
+        assert_eq!(row.0, want.0);
+        assert!((row.1 / want.1 - 1.0).abs() < 0.2, "Euler h = {}: {}", row.0, row.1);
+        assert!((row.2 / want.2 - 1.0).abs() < 0.2, "RK4 h = {}: {}", row.0, row.2);
+    }
 }
 
 #[test]
@@ -357,4 +365,30 @@ fn lines_leaving_shortly_before_an_end_are_completed_from_neighbours() {
         complete_from_neighbours(&mut lines, (2, 3), &CompletionParams::default()),
         Err(TraceError::GridMismatch { lines: 9, nx: 2, ny: 3 })
     );
+}
+
+/// Tracing speed on a 20 × 20 × 40 distorted box (run with `--ignored --nocapture`).
+#[test]
+#[ignore]
+fn speed_on_a_20x20x40_mesh() {
+    let m = distort(&box_mesh([20, 20, 40], [1.0, 1.0, 2.0]), 0.2);
+    let p = values(&m, |x| x.z + 0.05 * (3.0 * x.x).sin() * (2.0 * x.y).cos());
+    let field = SolutionGradient::new(&m, Order::Q1, p).unwrap();
+    let seeds = seed_grid(19, 0.025, 0.975, 1.0);
+    for integrator in [Integrator::Euler, Integrator::Rk4] {
+        for threads in [1, 2] {
+            let par = TraceParams { threads, seed_grid: Some((19, 19)), ..params(integrator, 0.01) };
+            let t = std::time::Instant::now();
+            let r = trace(&field, &seeds, &par).unwrap();
+            let s = t.elapsed().as_secs_f64();
+            let complete = r.lines.iter().filter(|l| l.is_complete()).count();
+            eprintln!(
+                "{integrator:?} threads {threads}: {} lines ({complete} complete) in {s:.3} s = {:.0} lines/s, {:.2e} steps/s; {:?}",
+                r.lines.len(),
+                r.lines.len() as f64 / s,
+                r.stats.steps as f64 / s,
+                r.stats
+            );
+        }
+    }
 }
