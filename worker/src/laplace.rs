@@ -286,10 +286,10 @@ pub fn refine(mesh: &HexMesh, r: usize) -> HexMesh {
     HexMesh { nx: nd[0], ny: nd[1], nz: nd[2], nodes }
 }
 
-/// ∇p at reference coordinates ξ ∈ [0,1]³ of element `element` = (i, j, k) (the "s"
+/// ∇p at reference coordinates ξ ∈ \[0,1\]³ of element `element` = (i, j, k) (the "s"
 /// evaluation): ∇p = J⁻ᵀ Σ_a p_a ∇_ξN_a(ξ), J = ∂x/∂ξ the isoparametric Jacobian. Q1 elements
 /// are indexed like [`HexMesh::linear_elements`], Q2 like [`HexMesh::quadratic_elements`].
-/// Constant per element for Q1 only on parallelepipeds; ξ outside [0,1]³ extrapolates. No
+/// Constant per element for Q1 only on parallelepipeds; ξ outside \[0,1\]³ extrapolates. No
 /// allocation. NaN components for an element that does not exist or a singular Jacobian.
 pub fn gradient_at(p: &Potential, element: (usize, usize, usize), xi: [f64; 3]) -> Vector3 {
     let q = p.element.order();
@@ -343,10 +343,14 @@ pub fn nodal_gradient(p: &Potential) -> Vec<Vector3> {
 }
 
 /// ‖p_h − p‖_L2(Ω_h) = (Σ_e ∫_e (p_h − p(x))² dx)^½ with 5³ Gauss points per element (exact
-/// to degree 9 in ξ), x(ξ) the isoparametric map. For convergence tests.
+/// to degree 9 in ξ), x(ξ) the isoparametric map. For convergence tests. NaN if `p` is
+/// inconsistent (values not matching the mesh).
 pub fn l2_error(p: &Potential, exact: &dyn Fn(Point3) -> f64) -> f64 {
     let q = p.element.order();
     let m = &p.mesh;
+    if p.values.len() != m.nodes.len() || [m.nx, m.ny, m.nz].iter().any(|&c| c <= q) {
+        return f64::NAN;
+    }
     let rule = Rule::new(q, 5);
     let e = [(m.nx - 1) / q, (m.ny - 1) / q, (m.nz - 1) / q];
     let mut idx = [0usize; MAX_LOCAL];
@@ -374,9 +378,9 @@ pub fn l2_error(p: &Potential, exact: &dyn Fn(Point3) -> f64) -> f64 {
     err.sqrt()
 }
 
-/// A box [0,L]³-like test and benchmark mesh with n = (ex, ey, ez) elements and a smooth,
+/// A box \[0,L\]³-like test and benchmark mesh with n = (ex, ey, ez) elements and a smooth,
 /// non-affine distortion of amplitude `a` (fraction of the edge length), on reference
-/// coordinates (u, v, w) ∈ [0,1]³:
+/// coordinates (u, v, w) ∈ \[0,1\]³:
 /// x = Lₓ(u + a·sin πv·sin πw), y = L_y(v + a·sin πw·sin πu), z = L_z(w + a·sin πu·sin πv·sin πw).
 /// Bottom (z = 0) and top (z = L_z) stay planar, the lateral faces are curved.
 pub fn distorted_box(n: [usize; 3], size: [f64; 3], a: f64) -> HexMesh {

@@ -218,7 +218,7 @@ pub fn trace(
         Some(p) => (p.z_bottom, p.z_top),
         None => geom.z_range(),
     };
-    if !(planes.0 < planes.1) || !planes.0.is_finite() || !planes.1.is_finite() {
+    if !(planes.0.is_finite() && planes.1.is_finite() && planes.0 < planes.1) {
         let why = "z_bottom must be finite and below a finite z_top";
         return Err(TraceError::InvalidParam { name: "planes.z_bottom", value: planes.0, why });
     }
@@ -289,10 +289,10 @@ fn validate(p: &TraceParams) -> Result<(), TraceError> {
     if p.max_steps == 0 {
         return bad("max_steps", 0.0, "must be at least 1");
     }
-    if !(p.stagnation_threshold >= 0.0) {
+    if p.stagnation_threshold.is_nan() || p.stagnation_threshold < 0.0 {
         return bad("stagnation_threshold", p.stagnation_threshold, "must be ≥ 0");
     }
-    if !(p.clip_tol >= 0.0) {
+    if p.clip_tol.is_nan() || p.clip_tol < 0.0 {
         return bad("clip_tol", p.clip_tol, "must be ≥ 0");
     }
     let n = &p.newton;

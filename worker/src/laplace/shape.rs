@@ -1,5 +1,5 @@
 //! Element kernels of the Laplace stage: Lagrange ansatz functions on the reference cube
-//! ξ ∈ [0,1]³ (the OpenDiHu convention), Gauss rules, the isoparametric Jacobian, element
+//! ξ ∈ \[0,1\]³ (the OpenDiHu convention), Gauss rules, the isoparametric Jacobian, element
 //! stiffness matrices, boundary-face integrals and gradient evaluation [seed 1.4.6].
 //!
 //! Local node a of an element with order q (1 = Q1, 2 = Q2) sits at lattice position
@@ -12,7 +12,7 @@ use crate::stack::HexMesh;
 /// Largest number of local nodes (Q2: 27).
 pub(super) const MAX_LOCAL: usize = 27;
 
-/// 1D Gauss–Legendre rules mapped to [0,1]: (points, weights), exact for degree 2n−1.
+/// 1D Gauss–Legendre rules mapped to \[0,1\]: (points, weights), exact for degree 2n−1.
 pub(super) fn gauss_1d(n: usize) -> (&'static [f64], &'static [f64]) {
     const P1: [f64; 1] = [0.5];
     const W1: [f64; 1] = [1.0];
@@ -45,7 +45,7 @@ pub(super) fn gauss_1d(n: usize) -> (&'static [f64], &'static [f64]) {
     }
 }
 
-/// 1D Lagrange basis of order q on the equidistant nodes of [0,1] and its derivative at t.
+/// 1D Lagrange basis of order q on the equidistant nodes of \[0,1\] and its derivative at t.
 /// Q1: 1−t, t. Q2: (1−t)(1−2t), 4t(1−t), t(2t−1).
 #[inline]
 fn basis_1d(q: usize, t: f64) -> ([f64; 3], [f64; 3]) {

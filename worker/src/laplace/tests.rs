@@ -15,7 +15,7 @@ fn unit_box(n: usize) -> HexMesh {
     distorted_box([n, n, n], [1.0, 1.0, 1.0], 0.05)
 }
 
-/// [0,L] box whose nodes move tangentially to its faces:
+/// \[0,L\] box whose nodes move tangentially to its faces:
 /// x = Lₓ(u + a·sin πu·sin πv), y = L_y(v + a·sin πv·sin πw), z = L_z(w + a·sin πw·sin πu).
 fn straight_box_moved_nodes(n: [usize; 3], size: [f64; 3], a: f64) -> HexMesh {
     use std::f64::consts::PI;

@@ -198,7 +198,12 @@ fn helix_errors_show_first_and_fourth_order() {
     assert!((0.95..1.05).contains(&euler), "Euler order {euler}");
     assert!((3.8..4.2).contains(&rk4), "RK4 order {rk4}");
     // Committed reference numbers (measured): within ±20 %.
-    let reference = [(0.1, 4.573e-2, 5.248e-7), (0.05, 2.271e-2, 3.294e-8), (0.02, 9.007e-3, 8.498e-10), (0.01, 4.485e-3, 5.320e-11)];
+    let reference = [
+        (0.1, 4.573e-2, 5.248e-7),
+        (0.05, 2.271e-2, 3.294e-8),
+        (0.02, 9.007e-3, 8.498e-10),
+        (0.01, 4.485e-3, 5.320e-11),
+    ];
     for (row, want) in rows.iter().zip(reference) {
         assert_eq!(row.0, want.0);
         assert!((row.1 / want.1 - 1.0).abs() < 0.2, "Euler h = {}: {}", row.0, row.1);
@@ -377,7 +382,8 @@ fn speed_on_a_20x20x40_mesh() {
     let seeds = seed_grid(19, 0.025, 0.975, 1.0);
     for integrator in [Integrator::Euler, Integrator::Rk4] {
         for threads in [1, 2] {
-            let par = TraceParams { threads, seed_grid: Some((19, 19)), ..params(integrator, 0.01) };
+            let par =
+                TraceParams { threads, seed_grid: Some((19, 19)), ..params(integrator, 0.01) };
             let t = std::time::Instant::now();
             let r = trace(&field, &seeds, &par).unwrap();
             let s = t.elapsed().as_secs_f64();
