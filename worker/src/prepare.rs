@@ -33,8 +33,7 @@ pub use transform::{
     AlignError, Alignment, CropMode, Rotation, Transform, align_z, crop_box, vertex_centroid,
 };
 
-use crate::geom::Point3;
-use crate::surface::{Surface, SurfaceParams, Topology};
+use crate::surface::{Surface, SurfaceParams, Topology, compact};
 use std::path::Path;
 use std::time::Instant;
 
@@ -217,25 +216,6 @@ fn check_params(p: &PrepareParams) -> Result<(), PrepareError> {
         return bad("holes.planarity", p.holes.planarity, "must be finite and ≥ 0");
     }
     Ok(())
-}
-
-/// Keeps only the vertices the triangles use (in their original order) and re-indexes.
-fn compact(vertices: &[Point3], triangles: Vec<[u32; 3]>) -> Surface {
-    let mut new_index = vec![u32::MAX; vertices.len()];
-    for t in &triangles {
-        for &v in t {
-            new_index[v as usize] = 0;
-        }
-    }
-    let mut kept = Vec::new();
-    for (i, slot) in new_index.iter_mut().enumerate() {
-        if *slot == 0 {
-            *slot = kept.len() as u32;
-            kept.push(vertices[i]);
-        }
-    }
-    let triangles = triangles.into_iter().map(|t| t.map(|v| new_index[v as usize])).collect();
-    Surface { vertices: kept, triangles }
 }
 
 /// Figures of [`benchmark_left_biceps`]: counts and wall-clock seconds.

@@ -223,7 +223,7 @@ fn weld(points: &[Point3], tolerance: f64) -> (Vec<Point3>, Vec<u32>) {
 }
 
 /// Keeps only the vertices the triangles use (in their original order) and re-indexes.
-fn compact(vertices: &[Point3], triangles: Vec<[u32; 3]>) -> Surface {
+pub(crate) fn compact(vertices: &[Point3], triangles: Vec<[u32; 3]>) -> Surface {
     let mut new_index = vec![u32::MAX; vertices.len()];
     for t in &triangles {
         for &v in t {
