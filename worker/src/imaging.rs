@@ -1,0 +1,1 @@
+//! Stage `imaging` (skeleton: being implemented).

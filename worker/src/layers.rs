@@ -1,0 +1,1 @@
+//! Stage `layers` (skeleton: being implemented).

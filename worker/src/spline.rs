@@ -1,0 +1,1 @@
+//! Stage `spline` (skeleton: being implemented).
