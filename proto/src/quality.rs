@@ -110,3 +110,54 @@ impl SurfaceReport {
         serde_json::to_string_pretty(self).expect("a report always serializes")
     }
 }
+
+/// Quality of one fiber file (reference §3.11b over all its fibers).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct FiberFileQuality {
+    pub file: String,
+    pub total_fibers: usize,
+    pub valid_fibers: usize,
+    pub points_per_fiber: usize,
+    pub length_variance: f64,
+    pub angle_variance: f64,
+}
+
+/// Everything `quality.json` holds for a `fibers` run. The top-level numbers describe the file
+/// with the boundary layer; `no_boundary` the other.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct FiberReport {
+    #[serde(flatten)]
+    pub with_boundary: FiberFileQuality,
+    pub no_boundary: FiberFileQuality,
+    /// Smallest scaled Jacobian of the 3D mesh the fibers were traced in.
+    pub min_scaled_jacobian: f64,
+    pub inverted_elements: usize,
+    /// Streamlines traced (interior key fibers).
+    pub traced: usize,
+    /// Streamlines that reached both end planes.
+    pub reached_both_ends: usize,
+    /// Completed from neighbouring streamlines after leaving the side shortly before an end.
+    pub completed: usize,
+    /// Interpolated from valid neighbours (repair mechanism #4).
+    pub repaired: usize,
+    /// Interior fiber points moved onto the surface's cross-section because they lay outside
+    /// it (where the mesh's straight edges cut inside a concave surface).
+    pub clamped_points: usize,
+    /// Point-location fallbacks to a search over all elements.
+    pub global_searches: usize,
+    pub laplace_unknowns: usize,
+    pub laplace_iterations: usize,
+    pub laplace_residual: f64,
+    pub seconds: f64,
+    pub stage_seconds: Vec<(String, f64)>,
+    pub warnings: Vec<String>,
+}
+
+impl FiberReport {
+    pub fn to_json(&self) -> String {
+        serde_json::to_string_pretty(self).expect("a report always serializes")
+    }
+    pub fn from_json(text: &str) -> Result<FiberReport, serde_json::Error> {
+        serde_json::from_str(text)
+    }
+}

@@ -200,6 +200,143 @@ impl Default for OutputSpec {
     }
 }
 
+/// Time integration of the streamlines [seed 1.4.7].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Integrator {
+    /// Explicit Euler, as in the seed.
+    Euler,
+    /// Classical fourth-order Runge–Kutta (the default).
+    #[default]
+    Rk4,
+}
+
+/// Boundary conditions of the potential-flow problem [seed Eq. 1.9–1.10].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FlowBoundary {
+    /// p = 0 at the bottom, p = 1 at the top.
+    #[default]
+    Dirichlet,
+    /// Balanced in- and outflow at the bottom and top.
+    Neumann,
+}
+
+/// Where the tracer takes ∇p from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum GradientSource {
+    /// From the element's ansatz functions at the point ("s", the original's default).
+    #[default]
+    Solution,
+    /// Interpolated from a precomputed nodal gradient field ("g").
+    Field,
+}
+
+/// Finite elements of the potential-flow problem.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ElementOrder {
+    /// Trilinear, 8 nodes.
+    #[default]
+    Q1,
+    /// Triquadratic, 27 nodes (needs odd node counts).
+    Q2,
+}
+
+/// The serial fiber algorithm (Alg. 2) and its options.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FiberSpec {
+    /// Bottom and top of the fibers (and of the 3D mesh they are traced in).
+    pub z_range: [f64; 2],
+    /// N: N × N fibers in the file with the boundary layer, (N − 2)² in the other. Odd.
+    pub fibers: usize,
+    /// m: fine fibers interpolated between traced key fibers in each direction; the key grid
+    /// is ((N − 1)/(m + 1) + 1)², so m + 1 must divide N − 1.
+    pub fine: usize,
+    pub integrator: Integrator,
+    /// Integration step, surface units (the seed: 0.01).
+    pub step: f64,
+    pub boundary: FlowBoundary,
+    /// Refinement factor r: every hexahedron is split r³ times before solving [seed 1.5.7].
+    pub refinement: usize,
+    pub gradient: GradientSource,
+    pub element: ElementOrder,
+    /// Fiber element length: points per fiber = (top − bottom)/length + 1, made odd
+    /// (0.1 mm for the biceps: 1481 points between z = 72 and 220).
+    pub element_length: f64,
+    /// Apply the original's corner stretch (reference §2.11) to the written fibers.
+    pub corner_stretch: bool,
+}
+
+impl Default for FiberSpec {
+    fn default() -> Self {
+        FiberSpec {
+            z_range: [72.0, 220.0],
+            fibers: 9,
+            fine: 0,
+            integrator: Integrator::Rk4,
+            step: 0.01,
+            boundary: FlowBoundary::Dirichlet,
+            // The original's settings_generate.py default; measured on the biceps, 17 × 17:
+            // r = 2 halves the length variance of r = 1 (0.041 vs 0.082).
+            refinement: 2,
+            gradient: GradientSource::Solution,
+            element: ElementOrder::Q1,
+            element_length: 0.1,
+            corner_stretch: false,
+        }
+    }
+}
+
+impl FiberSpec {
+    fn check(&self, c: &mut Checker) {
+        let [lo, hi] = self.z_range;
+        let ok = c.finite("fibers.z_range[0]", lo) & c.finite("fibers.z_range[1]", hi);
+        if ok && lo >= hi {
+            c.fail("fibers.z_range", format!("[{lo}, {hi}]"), "bottom < top");
+        }
+        if self.fibers < 3 || self.fibers > limits::FIBERS || self.fibers % 2 == 0 {
+            c.fail(
+                "fibers.fibers",
+                self.fibers,
+                format!("an odd integer in [3, {}]", limits::FIBERS),
+            );
+        } else if self.fine > 0 && (self.fibers - 1) % (self.fine + 1) != 0 {
+            c.fail(
+                "fibers.fine",
+                self.fine,
+                format!("m with (m + 1) dividing N − 1 = {} (m = 0, 1, 3, …)", self.fibers - 1),
+            );
+        }
+        if !(self.step.is_finite() && self.step > 0.0 && self.step <= 1e6) {
+            c.fail("fibers.step", self.step, "a positive step length in surface units");
+        }
+        if self.refinement == 0 || self.refinement > limits::REFINEMENT {
+            c.fail(
+                "fibers.refinement",
+                self.refinement,
+                format!("an integer in [1, {}]", limits::REFINEMENT),
+            );
+        }
+        let len = hi - lo;
+        if !(self.element_length.is_finite() && self.element_length > 0.0) {
+            c.fail("fibers.element_length", self.element_length, "a positive length");
+        } else if ok && len > 0.0 && len / self.element_length > limits::POINTS_PER_FIBER as f64 {
+            c.fail(
+                "fibers.element_length",
+                self.element_length,
+                format!(
+                    "at most {} points per fiber: a length ≥ {}",
+                    limits::POINTS_PER_FIBER,
+                    len / limits::POINTS_PER_FIBER as f64
+                ),
+            );
+        }
+    }
+}
+
 /// A whole job as submitted: where the surface comes from and what to build from it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -213,6 +350,9 @@ pub struct JobSpec {
     pub mesh: MeshSpec,
     #[serde(default)]
     pub output: OutputSpec,
+    /// Fibers in the mesh (Alg. 2); `None`: the 3D mesh only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fibers: Option<FiberSpec>,
 }
 
 /// One problem found in a spec: which field, what it holds, what is allowed.
@@ -257,6 +397,12 @@ pub mod limits {
     pub const POINTS_PER_RING: (usize, usize) = (8, 100_000);
     /// Grid nodes per direction: 3 is the smallest grid with an interior node.
     pub const GRID: (usize, usize) = (3, 2_001);
+    /// Fibers per direction.
+    pub const FIBERS: usize = 4_097;
+    /// Refinement factor of the Laplace mesh.
+    pub const REFINEMENT: usize = 16;
+    /// Points per fiber.
+    pub const POINTS_PER_FIBER: usize = 1_000_000;
     /// Largest absolute coordinate / scale accepted.
     pub const COORDINATE: f64 = 1e9;
 }
@@ -352,6 +498,7 @@ impl JobSpec {
             surface_options: SurfaceSpec::default(),
             mesh: MeshSpec::default(),
             output: OutputSpec::default(),
+            fibers: None,
         }
     }
 
@@ -373,6 +520,9 @@ impl JobSpec {
         }
         self.surface_options.check(&mut c);
         self.mesh.check(&mut c);
+        if let Some(f) = &self.fibers {
+            f.check(&mut c);
+        }
         if let Some(t) = self.output.timestamp {
             if !(0..=i64::from(i32::MAX)).contains(&t) {
                 c.fail("output.timestamp", t, format!("Unix seconds in [0, {}]", i32::MAX));

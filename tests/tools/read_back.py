@@ -2,12 +2,12 @@
 """Independent reader of myomesh outputs (Python standard library only).
 
 Reads an OpenDiHu fiber .bin and, optionally, a VTK structured grid (.vts) written from the
-same mesh, checks them against each other and prints a JSON summary on stdout. Exits non-zero
+same mesh or the VTK polylines (.vtp) of the same fibers, checks them against each other and prints a JSON summary on stdout. Exits non-zero
 with a message on any inconsistency. It shares no code with myomesh: it follows the format
 descriptions (OpenDiHu's 72-byte header; VTK XML), so it catches writer bugs the Rust readers
 would share.
 
-usage: read_back.py FILE.bin [FILE.vts]
+usage: read_back.py FILE.bin [FILE.vts | FILE.vtp]
 """
 import json
 import math
@@ -76,7 +76,53 @@ def read_vts(path):
     return {"dims": dims, "points": points, "arrays": {f"{s}/{k}": len(v[1]) for (s, k), v in arrays.items()}}
 
 
+def read_vtp(path):
+    """Polylines of a VTK PolyData file: the list of point lists, and the line data arrays."""
+    root = ET.parse(path).getroot()
+    if root.get("type") != "PolyData":
+        sys.exit(f"{path}: VTKFile type {root.get('type')!r}, expected PolyData")
+    piece = root.find("PolyData/Piece")
+    n_points, n_lines = int(piece.get("NumberOfPoints")), int(piece.get("NumberOfLines"))
+    def values(node):
+        if node.get("format") != "ascii":
+            sys.exit(f"{path}: DataArray {node.get('Name')} is not ascii")
+        return [float(v) for v in node.text.split()]
+    pts = values(piece.find("Points/DataArray"))
+    if len(pts) != 3 * n_points:
+        sys.exit(f"{path}: {len(pts)} point values for {n_points} points")
+    arrays = {a.get("Name"): a for a in piece.findall("Lines/DataArray")}
+    conn = [int(v) for v in values(arrays["connectivity"])]
+    offsets = [int(v) for v in values(arrays["offsets"])]
+    if len(offsets) != n_lines or offsets[-1] != len(conn):
+        sys.exit(f"{path}: {len(offsets)} offsets for {n_lines} lines, last {offsets[-1]} vs {len(conn)}")
+    lines, start = [], 0
+    for end in offsets:
+        lines.append([tuple(pts[3 * q:3 * q + 3]) for q in conn[start:end]])
+        start = end
+    data = {}
+    cell = piece.find("CellData")
+    if cell is not None:
+        for a in cell.findall("DataArray"):
+            v = values(a)
+            if len(v) != n_lines:
+                sys.exit(f"{path}: line data {a.get('Name')} has {len(v)} values for {n_lines} lines")
+            data[a.get("Name")] = v
+    return lines, data
+
+
 def main():
+    if len(sys.argv) == 3 and sys.argv[2].endswith(".vtp"):
+        b = read_bin(sys.argv[1])
+        lines, data = read_vtp(sys.argv[2])
+        if len(lines) != len(b["fibers"]):
+            sys.exit(f"vtp has {len(lines)} lines, bin {len(b['fibers'])} fibers")
+        worst = max(max(abs(a - c) for p, q in zip(l, f) for a, c in zip(p, q)) for l, f in zip(lines, b["fibers"]))
+        if worst > 1e-9 * 1e3:
+            sys.exit(f"vtp and bin disagree by {worst}")
+        z_monotone = all(all(f[k + 1][2] > f[k][2] for k in range(len(f) - 1)) for f in b["fibers"])
+        print(json.dumps({"nx": b["nx"], "ny": b["ny"], "n_points": b["n_points"], "lines": len(lines),
+                          "line_data": sorted(data), "max_difference": worst, "z_monotone": z_monotone}))
+        return
     if len(sys.argv) not in (2, 3):
         sys.exit(__doc__)
     b = read_bin(sys.argv[1])

@@ -183,7 +183,12 @@ pub fn repair(grid: &mut FiberGrid) -> RepairInfo {
                         .fiber(ai, aj)
                         .iter()
                         .zip(grid.fiber(bi, bj))
-                        .map(|(p, q)| Point3::from(p.coords * (1.0 - w) + q.coords * w))
+                        // All fibers share each level's z: keep it exact.
+                        .map(|(p, q)| {
+                            let mut r = Point3::from(p.coords * (1.0 - w) + q.coords * w);
+                            r.z = p.z;
+                            r
+                        })
                         .collect();
                     grid.set(i, j, &f);
                     if row {
@@ -232,6 +237,7 @@ pub fn fine_fibers(key: &FiberGrid, m: usize) -> FiberGrid {
                     }
                 }
                 *slot = Point3::from(c);
+                slot.z = key.fiber(ki, kj)[k].z; // exact level height
             }
             g.set(i, j, &buf);
         }
@@ -376,6 +382,45 @@ pub fn quality(grid: &FiberGrid) -> FiberQuality {
     }
 }
 
+/// Indices sampled along one direction of `n` fibers (or points) with stride `s` for a single
+/// subdomain, as the original's `create_partitioned_meshes_for_settings.py` (reference §1.6):
+/// linear: every s-th index, then the last one, with the second-to-last moved to the midpoint
+/// int((i−1)·s + n − 1)/2 between the third-to-last and the last.
+pub fn stride_indices(n: usize, s: usize) -> Vec<usize> {
+    let s = s.max(1);
+    if n < 2 {
+        return (0..n).collect();
+    }
+    let count = (n - 1).div_ceil(s) + 1;
+    let mut idx: Vec<usize> = (0..count - 1).map(|i| i * s).collect();
+    if count >= 3 {
+        let i = count - 2;
+        idx[i] = ((i - 1) * s + n - 1) / 2;
+    }
+    idx.push(n - 1);
+    idx
+}
+
+/// The structured 3D mesh sampled from the fibers with strides (sx, sy, sz): node (a, b, c) is
+/// point `iz[c]` of fiber (ix[a], iy[b]) — every 3D node is a fiber point (seed 1.5.6,
+/// reference §1.6).
+pub fn sample_mesh(grid: &FiberGrid, strides: [usize; 3]) -> crate::stack::HexMesh {
+    let (ix, iy, iz) = (
+        stride_indices(grid.nx, strides[0]),
+        stride_indices(grid.ny, strides[1]),
+        stride_indices(grid.n_points, strides[2]),
+    );
+    let mut nodes = Vec::with_capacity(ix.len() * iy.len() * iz.len());
+    for &k in &iz {
+        for &j in &iy {
+            for &i in &ix {
+                nodes.push(grid.fiber(i, j)[k]);
+            }
+        }
+    }
+    crate::stack::HexMesh { nx: ix.len(), ny: iy.len(), nz: iz.len(), nodes }
+}
+
 /// Points per fiber for a fiber element length `h` over [z_b, z_t]: (z_t − z_b)/h + 1 made odd
 /// (ref §2.1 `nNodesPerFiber`; 72…220 mm at 0.1 mm → 1481).
 pub fn points_for_element_length(z_bottom: f64, z_top: f64, h: f64) -> usize {
@@ -476,6 +521,18 @@ mod tests {
         let q = quality(&straight_grid(5, 3));
         assert_eq!((q.total_fibers, q.valid_fibers), (25, 25));
         assert!(q.length_variance.abs() < 1e-15 && q.angle_variance.abs() < 1e-15);
+    }
+
+    #[test]
+    fn strides_follow_the_original() {
+        // Reference §1.6: N = 9, s = 2 → 0,2,4,6,8; N = 13, s = 3 → 0,3,6,9,12.
+        assert_eq!(stride_indices(9, 2), vec![0, 2, 4, 6, 8]);
+        assert_eq!(stride_indices(13, 3), vec![0, 3, 6, 9, 12]);
+        assert_eq!(stride_indices(10, 4), vec![0, 4, 6, 9]);
+        let g = straight_grid(9, 7);
+        let m = sample_mesh(&g, [2, 4, 3]);
+        assert_eq!((m.nx, m.ny, m.nz), (5, 3, 3));
+        assert_eq!(m.node(4, 2, 2), g.fiber(8, 8)[6]);
     }
 
     #[test]

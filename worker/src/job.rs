@@ -23,6 +23,8 @@ pub enum JobError {
     Surface(#[from] surface::SurfaceError),
     #[error(transparent)]
     Mesh(#[from] MeshError),
+    #[error(transparent)]
+    Fibers(#[from] crate::fiber_pipeline::FiberError),
     #[error("cannot write {path}: {source}")]
     Write { path: PathBuf, source: std::io::Error },
 }
@@ -121,4 +123,104 @@ pub fn run(
     files.push(write("quality.json", &|p| output::write_report(p, &report))?);
     progress.report(Stage::Output, 3, 3);
     Ok(JobOutput { result, report, files })
+}
+
+/// What a finished fiber job produced.
+#[derive(Debug)]
+pub struct FiberJobOutput {
+    pub result: crate::fiber_pipeline::FiberResult,
+    pub report: myomesh_proto::quality::FiberReport,
+    pub files: Vec<PathBuf>,
+}
+
+/// Runs a fiber job (`spec.fibers` must be set): the 3D mesh on the fibers' z-range, Alg. 2,
+/// and the files `{N}x{N}fibers.bin`, `{N−2}x{N−2}fibers.no_boundary.bin`, `fibers.vtp`,
+/// `mesh.vts`, `quality.json` in `out`.
+pub fn run_fibers(
+    spec: &JobSpec,
+    base: &Path,
+    out: &Path,
+    progress: &dyn Progress,
+) -> Result<FiberJobOutput, JobError> {
+    use crate::fibers;
+    use myomesh_proto::quality::{FiberFileQuality, FiberReport};
+    let start = Instant::now();
+    spec.validate()?;
+    let fspec = spec.fibers.clone().unwrap_or_default();
+    let (surface, mut warnings) = load_surface(spec, base)?;
+    let t_surface = start.elapsed().as_secs_f64();
+    let r = crate::fiber_pipeline::fibers3d(&surface, &spec.mesh, &fspec, progress)?;
+    std::fs::create_dir_all(out)
+        .map_err(|source| JobError::Write { path: out.to_path_buf(), source })?;
+    let t_out = Instant::now();
+    let ts = output::timestamp(spec.output.timestamp);
+    let (with_name, without_name) = fibers::file_names("", r.with_boundary.nx);
+    let write =
+        |name: &str, f: &dyn Fn(&Path) -> std::io::Result<()>| -> Result<PathBuf, JobError> {
+            let path = out.join(name);
+            f(&path).map_err(|source| JobError::Write { path: path.clone(), source })?;
+            Ok(path)
+        };
+    let mut files = vec![
+        write(&with_name, &|p| output::write_fibers_bin(p, &r.with_boundary, ts))?,
+        write(&without_name, &|p| output::write_fibers_bin(p, &r.no_boundary, ts))?,
+    ];
+    // Termination codes per written fiber: key fibers carry theirs, interpolated ones −1.
+    let s = fspec.fine + 1;
+    let key_n = (r.with_boundary.nx - 1) / s + 1;
+    let codes: Vec<(i32, i32)> = (0..r.with_boundary.nx * r.with_boundary.ny)
+        .map(|f| {
+            let (i, j) = (f % r.with_boundary.nx, f / r.with_boundary.nx);
+            let surface_fiber =
+                i == 0 || j == 0 || i + 1 == r.with_boundary.nx || j + 1 == r.with_boundary.ny;
+            if surface_fiber || i % s != 0 || j % s != 0 {
+                return (-1, -1);
+            }
+            let (d, u) = r.terminations[(j / s) * key_n + i / s];
+            (output::termination_code(d), output::termination_code(u))
+        })
+        .collect();
+    if spec.output.vtk {
+        files
+            .push(write("fibers.vtp", &|p| output::write_fibers_vtp(p, &r.with_boundary, &codes))?);
+        files.push(write("mesh.vts", &|p| output::write_vts(p, &r.mesh.mesh, &r.mesh.elements))?);
+    }
+    let quality = |g: &fibers::FiberGrid, file: &str| {
+        let q = fibers::quality(g);
+        FiberFileQuality {
+            file: file.to_string(),
+            total_fibers: q.total_fibers,
+            valid_fibers: q.valid_fibers,
+            points_per_fiber: g.n_points,
+            length_variance: q.length_variance,
+            angle_variance: q.angle_variance,
+        }
+    };
+    warnings.extend(r.mesh.warnings.iter().cloned());
+    let mut stage_seconds = vec![("surface".to_string(), t_surface)];
+    stage_seconds.extend(r.stage_seconds.iter().cloned());
+    stage_seconds.push(("output".to_string(), t_out.elapsed().as_secs_f64()));
+    let mut report = FiberReport {
+        with_boundary: quality(&r.with_boundary, &with_name),
+        no_boundary: quality(&r.no_boundary, &without_name),
+        min_scaled_jacobian: r.mesh.quality.min_scaled_jacobian,
+        inverted_elements: r.mesh.quality.inverted_elements,
+        traced: r.traced,
+        reached_both_ends: r.reached_both_ends,
+        completed: r.completed,
+        repaired: r.repaired,
+        clamped_points: r.clamped,
+        global_searches: r.global_searches,
+        laplace_unknowns: r.potential_info.unknowns,
+        laplace_iterations: r.potential_info.iterations,
+        laplace_residual: r.potential_info.residual,
+        seconds: 0.0,
+        stage_seconds,
+        warnings,
+    };
+    report.seconds = start.elapsed().as_secs_f64();
+    files.push(write("quality.json", &|p| {
+        myomesh_proto::atomic::write_file(p, report.to_json().as_bytes())
+    })?);
+    Ok(FiberJobOutput { result: r, report, files })
 }

@@ -33,6 +33,7 @@ pub mod layers;
 pub mod quality;
 pub mod output;
 pub mod pipeline;
+pub mod fiber_pipeline;
 pub mod job;
 pub mod synth;
 pub mod study;

@@ -7,7 +7,10 @@
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
-use myomesh_proto::spec::{Domain, JobSpec, MeshSpec, MultipleLoops, Triangulation};
+use myomesh_proto::spec::{
+    Domain, ElementOrder, FiberSpec, FlowBoundary, GradientSource, Integrator, JobSpec, MeshSpec,
+    MultipleLoops, Triangulation,
+};
 use myomesh_worker::job::{self, JobOutput};
 use myomesh_worker::progress::{Progress, Stage};
 use myomesh_worker::{prepare, study, synth};
@@ -54,6 +57,48 @@ enum Command {
         /// Untangle and smooth every slice grid (seed 1.5.2).
         #[arg(long)]
         improve: bool,
+        /// Output directory.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Muscle fibers (Alg. 2): 3D mesh, Laplace potential flow, streamlines; writes
+    /// NxNfibers.bin, (N-2)x(N-2)fibers.no_boundary.bin, fibers.vtp, mesh.vts, quality.json.
+    Fibers {
+        #[command(flatten)]
+        mesh: MeshArgs,
+        /// N: N×N fibers in the file with the boundary layer (odd).
+        #[arg(long, default_value_t = 9)]
+        fibers: usize,
+        /// m: fine fibers interpolated between traced key fibers ((m+1) must divide N−1).
+        #[arg(long, default_value_t = 0)]
+        fine: usize,
+        /// Streamline integrator: euler (the seed's) or rk4.
+        #[arg(long, default_value = "rk4", value_parser = parse_integrator)]
+        integrator: Integrator,
+        /// Integration step in surface units (the seed: 0.01).
+        #[arg(long, default_value_t = 0.01)]
+        step: f64,
+        /// Boundary conditions of the flow: dirichlet (p = 0/1) or neumann (balanced flux).
+        #[arg(long, default_value = "dirichlet", value_parser = parse_bc)]
+        bc: FlowBoundary,
+        /// Refinement factor r of the Laplace mesh (every hex split r³ times).
+        #[arg(long, default_value_t = 2)]
+        refinement: usize,
+        /// ∇p from the element's ansatz functions (solution) or a nodal gradient field (field).
+        #[arg(long, default_value = "solution", value_parser = parse_gradient)]
+        gradient: GradientSource,
+        /// Finite elements of the flow problem: q1 or q2.
+        #[arg(long, default_value = "q1", value_parser = parse_element)]
+        element: ElementOrder,
+        /// Fiber element length (points per fiber = length / this + 1, made odd).
+        #[arg(long, default_value_t = 0.1)]
+        element_length: f64,
+        /// Apply the original's corner stretch to the fibers.
+        #[arg(long)]
+        corner_stretch: bool,
+        /// Do not untangle and smooth the slices of the 3D mesh.
+        #[arg(long)]
+        no_improve: bool,
         /// Output directory.
         #[arg(long)]
         out: PathBuf,
@@ -196,6 +241,38 @@ fn parse_vec3(s: &str) -> Result<[f64; 3], String> {
     v.try_into().map_err(|_| format!("{s:?}: expected X,Y,Z"))
 }
 
+fn parse_integrator(s: &str) -> Result<Integrator, String> {
+    match s {
+        "euler" => Ok(Integrator::Euler),
+        "rk4" => Ok(Integrator::Rk4),
+        _ => Err(format!("{s:?}: use euler or rk4")),
+    }
+}
+
+fn parse_bc(s: &str) -> Result<FlowBoundary, String> {
+    match s {
+        "dirichlet" => Ok(FlowBoundary::Dirichlet),
+        "neumann" => Ok(FlowBoundary::Neumann),
+        _ => Err(format!("{s:?}: use dirichlet or neumann")),
+    }
+}
+
+fn parse_gradient(s: &str) -> Result<GradientSource, String> {
+    match s {
+        "solution" | "s" => Ok(GradientSource::Solution),
+        "field" | "g" => Ok(GradientSource::Field),
+        _ => Err(format!("{s:?}: use solution or field")),
+    }
+}
+
+fn parse_element(s: &str) -> Result<ElementOrder, String> {
+    match s {
+        "q1" => Ok(ElementOrder::Q1),
+        "q2" => Ok(ElementOrder::Q2),
+        _ => Err(format!("{s:?}: use q1 or q2")),
+    }
+}
+
 fn parse_loops(s: &str) -> Result<MultipleLoops, String> {
     match s {
         "error" => Ok(MultipleLoops::Error),
@@ -288,13 +365,50 @@ fn run(cli: &Cli) -> Result<()> {
             let job = JobSpec::from_json(&text)
                 .with_context(|| format!("{} is not a valid job spec", spec.display()))?;
             let base = spec.parent().unwrap_or(Path::new("."));
-            let output = job::run(&job, base, out, &display)?;
-            summarize(cli.quiet, &output);
+            if job.fibers.is_some() {
+                let output = job::run_fibers(&job, base, out, &display)?;
+                summarize_fibers(cli.quiet, &output);
+            } else {
+                let output = job::run(&job, base, out, &display)?;
+                summarize(cli.quiet, &output);
+            }
         }
         Command::Mesh3d { mesh, triangulation, domain, improve, out } => {
             let spec = mesh.spec(*triangulation, *domain, *improve);
             let output = job::run(&spec, Path::new("."), out, &display)?;
             summarize(cli.quiet, &output);
+        }
+        Command::Fibers {
+            mesh,
+            fibers,
+            fine,
+            integrator,
+            step,
+            bc,
+            refinement,
+            gradient,
+            element,
+            element_length,
+            corner_stretch,
+            no_improve,
+            out,
+        } => {
+            let mut spec = mesh.spec(Triangulation::Fan, Domain::Circle2, !*no_improve);
+            spec.fibers = Some(FiberSpec {
+                z_range: [mesh.z_range.0, mesh.z_range.1],
+                fibers: *fibers,
+                fine: *fine,
+                integrator: *integrator,
+                step: *step,
+                boundary: *bc,
+                refinement: *refinement,
+                gradient: *gradient,
+                element: *element,
+                element_length: *element_length,
+                corner_stretch: *corner_stretch,
+            });
+            let output = job::run_fibers(&spec, Path::new("."), out, &display)?;
+            summarize_fibers(cli.quiet, &output);
         }
         Command::Study { mesh, with_improve, repeat, out } => {
             let base = mesh.spec(Triangulation::Fan, Domain::Circle2, false);
@@ -413,6 +527,36 @@ fn prepare_surface(
         );
     }
     Ok(())
+}
+
+fn summarize_fibers(quiet: bool, output: &job::FiberJobOutput) {
+    let r = &output.report;
+    for w in &r.warnings {
+        eprintln!("warning: {w}");
+    }
+    if quiet {
+        return;
+    }
+    let q = &r.with_boundary;
+    println!(
+        "{} fibers ({} valid) × {} points: length variance {:.5}, angle variance {:.5} rad²; traced {}, \
+         reached both ends {}, completed {}, repaired {}; Laplace {} unknowns in {} iterations; {:.2} s",
+        q.total_fibers,
+        q.valid_fibers,
+        q.points_per_fiber,
+        q.length_variance,
+        q.angle_variance,
+        r.traced,
+        r.reached_both_ends,
+        r.completed,
+        r.repaired,
+        r.laplace_unknowns,
+        r.laplace_iterations,
+        r.seconds
+    );
+    for f in &output.files {
+        println!("wrote {}", f.display());
+    }
 }
 
 fn summarize(quiet: bool, output: &JobOutput) {

@@ -82,3 +82,70 @@ pub fn write_mesh_bin(path: &Path, mesh: &HexMesh, timestamp: i32) -> io::Result
 pub fn write_report(path: &Path, report: &MeshReport) -> io::Result<()> {
     myomesh_proto::atomic::write_file(path, report.to_json().as_bytes())
 }
+
+/// Writes a fiber grid as an OpenDiHu `.bin` with a version-2 header (invalid fibers as
+/// all-zero points, the format's convention).
+pub fn write_fibers_bin(
+    path: &Path,
+    grid: &crate::fibers::FiberGrid,
+    timestamp: i32,
+) -> io::Result<()> {
+    let header = FiberHeader::version2(grid.nx, grid.ny, grid.n_points, timestamp);
+    let mut w = FiberWriter::create(path, header).map_err(io::Error::other)?;
+    let mut buf = Vec::with_capacity(grid.n_points);
+    for j in 0..grid.ny {
+        for i in 0..grid.nx {
+            buf.clear();
+            buf.extend(grid.fiber(i, j).iter().map(|p| [p.x, p.y, p.z]));
+            w.write_fiber(&buf).map_err(io::Error::other)?;
+        }
+    }
+    w.finish().map_err(io::Error::other)
+}
+
+/// Code of a termination in `fibers.vtp`: 0 reached the end plane, 1 left the domain,
+/// 2 max steps, 3 stagnation, 4 invalid gradient, 5 completed from neighbours, −1 not traced
+/// (surface or interpolated fibers).
+pub fn termination_code(t: crate::trace::Termination) -> i32 {
+    use crate::trace::Termination::*;
+    match t {
+        ReachedEnd => 0,
+        LeftDomain => 1,
+        MaxSteps => 2,
+        Stagnation => 3,
+        InvalidGradient => 4,
+        Completed => 5,
+    }
+}
+
+/// Writes the fibers as VTK polylines with per-line data `fiber` (index j·nx + i), `valid`,
+/// and `termination_down`/`termination_up` (see [`termination_code`]; `codes[f]` per fiber).
+pub fn write_fibers_vtp(
+    path: &Path,
+    grid: &crate::fibers::FiberGrid,
+    codes: &[(i32, i32)],
+) -> io::Result<()> {
+    let lines: Vec<Vec<[f64; 3]>> = (0..grid.nx * grid.ny)
+        .map(|f| {
+            grid.points[f * grid.n_points..(f + 1) * grid.n_points]
+                .iter()
+                .map(|p| [p.x, p.y, p.z])
+                .collect()
+        })
+        .collect();
+    let index: Vec<i32> = (0..lines.len() as i32).collect();
+    let valid: Vec<i32> = grid.valid.iter().map(|&v| i32::from(v)).collect();
+    let down: Vec<i32> = codes.iter().map(|c| c.0).collect();
+    let up: Vec<i32> = codes.iter().map(|c| c.1).collect();
+    vtk::write_polylines(
+        path,
+        &lines,
+        &[
+            NamedField { name: "fiber", field: Field::Ints(&index) },
+            NamedField { name: "valid", field: Field::Ints(&valid) },
+            NamedField { name: "termination_down", field: Field::Ints(&down) },
+            NamedField { name: "termination_up", field: Field::Ints(&up) },
+        ],
+        &[],
+    )
+}

@@ -9,6 +9,9 @@ pub enum Stage {
     Slices,
     Stack,
     Quality,
+    Laplace,
+    Trace,
+    Fibers,
     Output,
 }
 
@@ -21,6 +24,9 @@ impl Stage {
             Stage::Slices => "slices",
             Stage::Stack => "stack",
             Stage::Quality => "quality",
+            Stage::Laplace => "laplace",
+            Stage::Trace => "trace",
+            Stage::Fibers => "fibers",
             Stage::Output => "output",
         }
     }
