@@ -161,3 +161,56 @@ impl FiberReport {
         serde_json::from_str(text)
     }
 }
+
+/// Quality of one mesh of a `layers` run (muscle, tendon tube or fat layer).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct LayerMeshReport {
+    pub name: String,
+    pub nodes: [usize; 3],
+    pub min_scaled_jacobian: f64,
+    pub inverted_elements: usize,
+    /// Largest node-to-node distance on the interface shared with the muscle (0: conforming);
+    /// `None` for meshes that do not touch the muscle.
+    pub interface_distance: Option<f64>,
+    pub files: Vec<String>,
+}
+
+/// `layers.json`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct LayersReport {
+    pub meshes: Vec<LayerMeshReport>,
+    pub seconds: f64,
+    pub warnings: Vec<String>,
+}
+
+/// A spline fit (`spline` and `images` commands), written beside the output STL.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct SplineFitReport {
+    pub method: String,
+    pub rings: usize,
+    pub points_per_ring: usize,
+    /// Largest gap between the two sides of the seam.
+    pub seam_position_gap: f64,
+    /// Largest angle between the tangents across the seam, degrees (the seed's kink).
+    pub seam_tangent_angle_deg: f64,
+    pub seam_curvature_jump: f64,
+    /// Distance of the data points to the fitted surface.
+    pub fit_max: f64,
+    pub fit_rms: f64,
+    pub output_triangles: usize,
+    pub closed: bool,
+    pub seconds: f64,
+    pub warnings: Vec<String>,
+}
+
+macro_rules! json_io {
+    ($($t:ty),*) => {$(
+        impl $t {
+            /// As pretty JSON.
+            pub fn to_json(&self) -> String {
+                serde_json::to_string_pretty(self).expect("a report always serializes")
+            }
+        }
+    )*};
+}
+json_io!(LayersReport, SplineFitReport);

@@ -20,6 +20,9 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
 
+#[path = "cli/extra.rs"]
+mod extra;
+
 #[derive(Parser, Debug)]
 #[command(
     name = "myomesh-worker",
@@ -143,6 +146,101 @@ enum Command {
         #[arg(long)]
         align_z: bool,
         /// Output STL (binary).
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Fit a tubular B-spline surface to a z-range of the surface (seed 1.3.4–1.3.5) and
+    /// sample it to a closed STL the mesher can use; writes OUT and OUT.json (seam, fit error).
+    Spline {
+        #[arg(long)]
+        surface: PathBuf,
+        #[arg(long, default_value = "70:222", value_parser = parse_range, allow_hyphen_values = true)]
+        z_range: (f64, f64),
+        /// periodic (C² seam), triple-wrap (the seed's trick) or plain (the seed's first fit).
+        #[arg(long, default_value = "periodic", value_parser = extra::parse_method)]
+        method: myomesh_worker::spline::FitMethod,
+        /// Rings fitted.
+        #[arg(long, default_value_t = 12)]
+        rings: usize,
+        /// Points per ring.
+        #[arg(long, default_value_t = 9)]
+        points: usize,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Render a synthetic muscle into a stack of coloured PNG slices (a phantom for `images`).
+    Phantom {
+        #[arg(long, default_value = "fusiform")]
+        shape: String,
+        #[arg(long, default_value_t = 61)]
+        slices: usize,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Surface from a stack of colour slice images (seed 1.3.2): classify, close/open, trace
+    /// contours, fit the spline; writes OUT (STL) and OUT.json.
+    Images {
+        /// Directory of PNG slices (sorted by number).
+        #[arg(long)]
+        stack: PathBuf,
+        /// In-plane pixel size, mm.
+        #[arg(long)]
+        pixel_size: f64,
+        /// Distance between slices, mm.
+        #[arg(long)]
+        slice_thickness: f64,
+        /// z of the first slice.
+        #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+        z0: f64,
+        /// Position X,Y (mm) of pixel (0, 0).
+        #[arg(long, value_parser = parse_vec2, allow_hyphen_values = true, default_value = "0,0")]
+        origin: [f64; 2],
+        /// Points per contour ring for the fit.
+        #[arg(long, default_value_t = 24)]
+        points: usize,
+        /// Build a plain tube from the contours instead of fitting a spline.
+        #[arg(long)]
+        no_spline: bool,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Muscle belly, tendon meshes conforming to it and the fat layer all around it; writes
+    /// VTK and .bin files and layers.json.
+    Layers {
+        #[arg(long)]
+        surface: PathBuf,
+        #[arg(long, default_value = "72:220", value_parser = parse_range, allow_hyphen_values = true)]
+        muscle_z: (f64, f64),
+        #[arg(long, default_value_t = 21)]
+        slices: usize,
+        /// Distal tendon below the muscle, sharing its bottom slice.
+        #[arg(long, value_parser = parse_range, allow_hyphen_values = true)]
+        distal: Option<(f64, f64)>,
+        /// Proximal tendon above the muscle, sharing its top slice.
+        #[arg(long, value_parser = parse_range, allow_hyphen_values = true)]
+        proximal: Option<(f64, f64)>,
+        /// Two-headed end, split by the biceps' plane (reference §4.4) into two tubes.
+        #[arg(long, value_parser = parse_range, allow_hyphen_values = true)]
+        heads: Option<(f64, f64)>,
+        /// Fat layer thickness, surface units.
+        #[arg(long, default_value_t = 10.0)]
+        fat_thickness: f64,
+        /// Element layers through the fat.
+        #[arg(long, default_value_t = 4)]
+        fat_layers: usize,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Euler vs RK4 on known streamlines, and the effect of "s"/"g" and r on fiber quality.
+    FiberStudy {
+        #[arg(long)]
+        surface: PathBuf,
+        #[arg(long, default_value = "72:220", value_parser = parse_range, allow_hyphen_values = true)]
+        z_range: (f64, f64),
+        #[arg(long, default_value_t = 17)]
+        fibers: usize,
+        #[arg(long, default_value_t = 0.1)]
+        step: f64,
         #[arg(long)]
         out: PathBuf,
     },
@@ -271,6 +369,14 @@ fn parse_element(s: &str) -> Result<ElementOrder, String> {
         "q2" => Ok(ElementOrder::Q2),
         _ => Err(format!("{s:?}: use q1 or q2")),
     }
+}
+
+fn parse_vec2(s: &str) -> Result<[f64; 2], String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|x| x.trim().parse::<f64>().map_err(|_| format!("{x:?} in {s:?} is not a number")))
+        .collect::<Result<_, _>>()?;
+    v.try_into().map_err(|_| format!("{s:?}: expected X,Y"))
 }
 
 fn parse_loops(s: &str) -> Result<MultipleLoops, String> {
@@ -446,6 +552,59 @@ fn run(cli: &Cli) -> Result<()> {
                 ..prepare::PrepareParams::default()
             };
             prepare_surface(cli.quiet, surface, &params, out)?;
+        }
+        Command::Spline { surface, z_range, method, rings, points, out } => {
+            extra::spline_cmd(cli.quiet, surface, *z_range, *method, *rings, *points, out)?
+        }
+        Command::Phantom { shape, slices, out } => {
+            extra::phantom_cmd(cli.quiet, shape, *slices, out)?
+        }
+        Command::Images {
+            stack,
+            pixel_size,
+            slice_thickness,
+            z0,
+            origin,
+            points,
+            no_spline,
+            out,
+        } => extra::images_cmd(
+            cli.quiet,
+            stack,
+            *pixel_size,
+            *slice_thickness,
+            *z0,
+            *origin,
+            *points,
+            *no_spline,
+            out,
+        )?,
+        Command::Layers {
+            surface,
+            muscle_z,
+            slices,
+            distal,
+            proximal,
+            heads,
+            fat_thickness,
+            fat_layers,
+            out,
+        } => extra::layers_cmd(
+            cli.quiet,
+            &extra::LayersArgs {
+                surface: surface.clone(),
+                muscle_z: *muscle_z,
+                slices: *slices,
+                distal: *distal,
+                proximal: *proximal,
+                heads: *heads,
+                fat_thickness: *fat_thickness,
+                fat_layers: *fat_layers,
+                out: out.clone(),
+            },
+        )?,
+        Command::FiberStudy { surface, z_range, fibers, step, out } => {
+            extra::fiber_study(surface, *z_range, *fibers, *step, out)?
         }
         Command::Bench { surface, atlas, repeat } => {
             let spec = JobSpec::new(surface.to_string_lossy());

@@ -2,3 +2,4 @@
 
 mod mesh_pipeline;
 mod fibers;
+mod surfaces;

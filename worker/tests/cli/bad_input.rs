@@ -119,3 +119,32 @@ fn bad_job_spec() {
         fails(&worker(&["run", f.to_str().unwrap(), "--out", dir.path("o").to_str().unwrap()]));
     assert!(err.contains("grdi"), "{err}");
 }
+
+#[test]
+fn bad_fiber_options() {
+    let dir = Scratch::new("fiber-options");
+    let s = data("biceps_full.stl");
+    let run = |extra: &[&str]| {
+        let out = dir.path("o");
+        let mut args = vec![
+            "fibers",
+            "--surface",
+            s.to_str().unwrap(),
+            "--z-range",
+            "72:220",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        fails(&worker(&args))
+    };
+    let e = run(&["--fibers", "8"]);
+    assert!(e.contains("fibers.fibers") && e.contains("odd"), "{e}");
+    let e = run(&["--refinement", "0"]);
+    assert!(e.contains("fibers.refinement"), "{e}");
+    // A step larger than the elements would skip elements: refused with both lengths.
+    let e = run(&["--step", "50"]);
+    assert!(e.contains("step") && e.contains("50"), "{e}");
+    let e = run(&["--fibers", "9", "--fine", "2"]);
+    assert!(e.contains("fibers.fine"), "{e}");
+}

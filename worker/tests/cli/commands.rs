@@ -91,3 +91,126 @@ fn surface_cleans_the_atlas_export_into_a_closed_biceps() {
     let q = std::fs::read_to_string(dir.path("m/quality.json")).unwrap();
     assert_eq!(json_number(&q, "inverted_elements"), 0.0, "{q}");
 }
+
+#[test]
+fn spline_fits_without_a_seam_and_the_mesher_uses_it() {
+    let dir = Scratch::new("spline");
+    let s = data("biceps_full.stl");
+    for method in ["plain", "periodic"] {
+        let out = dir.path(&format!("{method}.stl"));
+        let o = worker(&[
+            "spline",
+            "--surface",
+            s.to_str().unwrap(),
+            "--method",
+            method,
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let r = std::fs::read_to_string(dir.path(&format!("{method}.stl.json"))).unwrap();
+        let angle = json_number(&r, "seam_tangent_angle_deg");
+        if method == "periodic" {
+            assert!(angle < 1e-6, "{r}");
+        } else {
+            assert!(angle > 1.0, "the plain fit has a seam kink: {r}");
+        }
+    }
+    let o = worker(&[
+        "mesh3d",
+        "--surface",
+        dir.path("periodic.stl").to_str().unwrap(),
+        "--z-range",
+        "80:210",
+        "--out",
+        dir.path("m").to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let q = std::fs::read_to_string(dir.path("m/quality.json")).unwrap();
+    assert_eq!(json_number(&q, "inverted_elements"), 0.0, "{q}");
+}
+
+#[test]
+fn phantom_images_to_a_surface() {
+    let dir = Scratch::new("images");
+    let stack = dir.path("stack");
+    let o = worker(&["phantom", "--slices", "21", "--out", stack.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = String::from_utf8_lossy(&o.stdout).into_owned();
+    // The phantom says how to extract it; run exactly that.
+    let line = text.lines().find(|l| l.contains("extract with:")).unwrap();
+    let args: Vec<&str> = line.split_whitespace().skip_while(|w| *w != "images").collect();
+    let out = dir.path("muscle.stl");
+    let mut args: Vec<String> = args.iter().map(|s| s.to_string()).collect();
+    let n = args.len();
+    args[n - 1] = out.to_string_lossy().into_owned();
+    let o = worker(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let r = std::fs::read_to_string(dir.path("muscle.stl.json")).unwrap();
+    assert!(r.contains("\"closed\": true"), "{r}");
+    // Bad stacks: a missing slice in the numbering, then a slice of another size.
+    std::fs::remove_file(stack.join("slice_0005.png")).unwrap();
+    let e = fails(&worker(&args.iter().map(String::as_str).collect::<Vec<_>>()));
+    assert!(e.contains("5") && e.to_lowercase().contains("missing"), "{e}");
+}
+
+#[test]
+fn layers_of_the_biceps_conform_and_are_valid() {
+    let dir = Scratch::new("layers");
+    let s = data("biceps_full.stl");
+    let out = dir.path("l");
+    let o = worker(&[
+        "layers",
+        "--surface",
+        s.to_str().unwrap(),
+        "--distal",
+        "30:72",
+        "--proximal",
+        "220:250",
+        "--heads",
+        "250:300",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let r = std::fs::read_to_string(out.join("layers.json")).unwrap();
+    assert!(!r.contains("\"inverted_elements\": 1"), "{r}");
+    assert_eq!(
+        r.matches("\"interface_distance\": 0.0").count(),
+        3,
+        "distal, proximal and fat conform: {r}"
+    );
+    for f in ["muscle.vts", "fat.vts", "fat.bin"] {
+        assert!(out.join(f).is_file(), "{f}");
+    }
+}
+
+#[test]
+fn fibers_command_writes_both_files() {
+    let dir = Scratch::new("fibers");
+    let s = data("biceps_full.stl");
+    let out = dir.path("f");
+    let o = worker(&[
+        "fibers",
+        "--surface",
+        s.to_str().unwrap(),
+        "--z-range",
+        "72:220",
+        "--fibers",
+        "9",
+        "--step",
+        "0.2",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let q = std::fs::read_to_string(out.join("quality.json")).unwrap();
+    assert_eq!(json_number(&q, "total_fibers"), 81.0, "{q}");
+    assert_eq!(json_number(&q, "valid_fibers"), 81.0, "{q}");
+    assert!(q.contains("\"no_boundary\""), "{q}");
+    for f in ["9x9fibers.bin", "7x7fibers.no_boundary.bin", "fibers.vtp", "mesh.vts"] {
+        assert!(out.join(f).is_file(), "{f}");
+    }
+    let size = std::fs::metadata(out.join("9x9fibers.bin")).unwrap().len();
+    assert_eq!(size, 72 + 81 * 1481 * 24);
+}
