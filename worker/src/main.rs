@@ -253,6 +253,9 @@ enum Command {
         /// (e.g. left_biceps_brachii.stl); compared with --surface.
         #[arg(long)]
         atlas: Option<PathBuf>,
+        /// Also print the Laplace solver's scaling table (10⁴ … 10⁶ unknowns, a few seconds).
+        #[arg(long)]
+        laplace: bool,
         /// Runs per workload.
         #[arg(long, default_value_t = 10)]
         repeat: usize,
@@ -606,7 +609,7 @@ fn run(cli: &Cli) -> Result<()> {
         Command::FiberStudy { surface, z_range, fibers, step, out } => {
             extra::fiber_study(surface, *z_range, *fibers, *step, out)?
         }
-        Command::Bench { surface, atlas, repeat } => {
+        Command::Bench { surface, atlas, laplace, repeat } => {
             let spec = JobSpec::new(surface.to_string_lossy());
             job::load_surface(&spec, Path::new("."))?;
             let mut rows = myomesh_worker::bench::mesher(&spec, *repeat);
@@ -614,6 +617,13 @@ fn run(cli: &Cli) -> Result<()> {
                 rows.extend(myomesh_worker::bench::surface_repair(a, Some(surface), *repeat));
             }
             println!("{}", myomesh_worker::bench::table(&rows));
+            if *laplace {
+                println!("Laplace, Q1, Dirichlet 0/1 on a distorted box, multigrid-preconditioned CG (rel. tol 1e-10):");
+                println!("{:>12} {:>11} {:>10} {:>14}", "unknowns", "iterations", "seconds", "µs/unknown");
+                for (n, it, t) in myomesh_worker::laplace::scaling_table(&[20, 32, 48, 64, 96]) {
+                    println!("{n:>12} {it:>11} {t:>10.3} {:>14.2}", t * 1e6 / n as f64);
+                }
+            }
         }
         Command::Demo { shape, out } => demo(cli.quiet, shape, out, &display)?,
         Command::Synth { shape, around, along, out } => {
