@@ -70,6 +70,9 @@ pub struct MeshReport {
     /// Grid points whose parameter position lay in no triangle image and were projected to
     /// the nearest one.
     pub projected_grid_points: usize,
+    /// Tendon and fat-layer meshes built with the muscle (job spec `layers`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub layers: Vec<LayerMeshReport>,
     /// Free-form notes: what was repaired, dropped or clamped.
     pub warnings: Vec<String>,
 }

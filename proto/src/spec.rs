@@ -128,11 +128,81 @@ pub struct SurfaceSpec {
     pub translate: [f64; 3],
     /// Drop zero-area triangles instead of rejecting the file.
     pub drop_degenerate: bool,
+    /// Remove interior triangles by the 4-ray rule (seed 1.3.3), before scaling.
+    pub remove_interior: bool,
+    /// Close the small planar holes left (e.g. by interior removal).
+    pub close_holes: bool,
+    /// Rotation by Euler angles (degrees, R = Rz·Ry·Rx) about the vertex centroid, after
+    /// scaling and translation.
+    pub rotate: Option<[f64; 3]>,
+    /// Rotate the principal axis onto +z, last.
+    pub align_z: bool,
 }
 
 impl Default for SurfaceSpec {
     fn default() -> Self {
-        SurfaceSpec { scale: 1.0, translate: [0.0; 3], drop_degenerate: false }
+        SurfaceSpec {
+            scale: 1.0,
+            translate: [0.0; 3],
+            drop_degenerate: false,
+            remove_interior: false,
+            close_holes: false,
+            rotate: None,
+            align_z: false,
+        }
+    }
+}
+
+/// Spline fit method of the surface [seed 1.3.5].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SplineMethod {
+    /// Closed periodic knot vector around: C² seam.
+    #[default]
+    Periodic,
+    /// The seed's triple-wrap trick.
+    TripleWrap,
+    /// The seed's first fit, with a seam kink.
+    Plain,
+}
+
+/// Replace the surface by a tubular B-spline fitted to it, sampled to triangles.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SplineSpec {
+    /// The part of the surface fitted (the mesh's z-range must lie inside).
+    pub z_range: [f64; 2],
+    pub method: SplineMethod,
+    /// Rings × points of the fitted data grid (the seed: 12 × 9).
+    pub rings: usize,
+    pub points: usize,
+}
+
+impl Default for SplineSpec {
+    fn default() -> Self {
+        SplineSpec { z_range: [70.0, 222.0], method: SplineMethod::Periodic, rings: 12, points: 9 }
+    }
+}
+
+/// Tendon and fat-layer meshes around the muscle mesh [seed 1.5.7].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LayersSpec {
+    /// Distal tendon below the muscle (shares its bottom slice).
+    pub distal: Option<[f64; 2]>,
+    /// Proximal tendon above the muscle (shares its top slice).
+    pub proximal: Option<[f64; 2]>,
+    /// A two-headed end split into two tubes by the biceps' plane (reference §4.4).
+    pub heads: Option<[f64; 2]>,
+    /// Fat layer thickness (surface units); 0: no fat layer.
+    pub fat_thickness: f64,
+    /// Element layers through the fat.
+    pub fat_layers: usize,
+}
+
+impl Default for LayersSpec {
+    fn default() -> Self {
+        LayersSpec { distal: None, proximal: None, heads: None, fat_thickness: 10.0, fat_layers: 4 }
     }
 }
 
@@ -353,6 +423,12 @@ pub struct JobSpec {
     /// Fibers in the mesh (Alg. 2); `None`: the 3D mesh only.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fibers: Option<FiberSpec>,
+    /// Mesh a spline fit of the surface instead of the surface itself.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub spline: Option<SplineSpec>,
+    /// Tendon and fat-layer meshes with the muscle mesh.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub layers: Option<LayersSpec>,
 }
 
 /// One problem found in a spec: which field, what it holds, what is allowed.
@@ -447,6 +523,11 @@ impl SurfaceSpec {
         for (i, t) in self.translate.iter().enumerate() {
             c.finite(&format!("surface_options.translate[{i}]"), *t);
         }
+        if let Some(r) = self.rotate {
+            for (i, a) in r.iter().enumerate() {
+                c.finite(&format!("surface_options.rotate[{i}]"), *a);
+            }
+        }
     }
 }
 
@@ -499,6 +580,8 @@ impl JobSpec {
             mesh: MeshSpec::default(),
             output: OutputSpec::default(),
             fibers: None,
+            spline: None,
+            layers: None,
         }
     }
 
@@ -522,6 +605,37 @@ impl JobSpec {
         self.mesh.check(&mut c);
         if let Some(f) = &self.fibers {
             f.check(&mut c);
+        }
+        if let Some(sp) = &self.spline {
+            let [lo, hi] = sp.z_range;
+            if c.finite("spline.z_range[0]", lo) & c.finite("spline.z_range[1]", hi) && lo >= hi {
+                c.fail("spline.z_range", format!("[{lo}, {hi}]"), "bottom < top");
+            }
+            c.range("spline.rings", sp.rings, (4, 1000));
+            c.range("spline.points", sp.points, (6, 1000));
+        }
+        if let Some(l) = &self.layers {
+            for (name, r) in [
+                ("layers.distal", l.distal),
+                ("layers.proximal", l.proximal),
+                ("layers.heads", l.heads),
+            ] {
+                if let Some([lo, hi]) = r {
+                    if c.finite(&format!("{name}[0]"), lo) & c.finite(&format!("{name}[1]"), hi)
+                        && lo >= hi
+                    {
+                        c.fail(name, format!("[{lo}, {hi}]"), "bottom < top");
+                    }
+                }
+            }
+            if !(l.fat_thickness.is_finite() && l.fat_thickness >= 0.0) {
+                c.fail(
+                    "layers.fat_thickness",
+                    l.fat_thickness,
+                    "a thickness ≥ 0 (0: no fat layer)",
+                );
+            }
+            c.range("layers.fat_layers", l.fat_layers, (1, 100));
         }
         if let Some(t) = self.output.timestamp {
             if !(0..=i64::from(i32::MAX)).contains(&t) {

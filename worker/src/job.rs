@@ -25,6 +25,12 @@ pub enum JobError {
     Mesh(#[from] MeshError),
     #[error(transparent)]
     Fibers(#[from] crate::fiber_pipeline::FiberError),
+    #[error("surface preparation: {0}")]
+    Prepare(#[from] crate::prepare::PrepareError),
+    #[error("spline fit: {0}")]
+    Spline(#[from] crate::spline::SplineError),
+    #[error("layers: {0}")]
+    Layers(#[from] crate::layers::LayerError),
     #[error("cannot write {path}: {source}")]
     Write { path: PathBuf, source: std::io::Error },
 }
@@ -46,21 +52,77 @@ pub struct JobOutput {
     pub files: Vec<PathBuf>,
 }
 
-/// Reads and prepares the spec's surface; `base` resolves a relative path.
+/// Reads and prepares the spec's surface; `base` resolves a relative path. Preparation
+/// (reference order: interior removal, hole closing, scale, translate, rotate, z alignment)
+/// and the optional spline fit are applied; warnings say what was done.
 pub fn load_surface(spec: &JobSpec, base: &Path) -> Result<(Surface, Vec<String>), JobError> {
     let path = base.join(&spec.surface);
-    let opts = ReadOptions { drop_degenerate: spec.surface_options.drop_degenerate };
+    let o = &spec.surface_options;
+    let opts = ReadOptions { drop_degenerate: o.drop_degenerate };
     let mesh = stl::read_stl_file(&path, opts)?;
-    let t = spec.surface_options.translate;
-    let params = SurfaceParams {
-        scale: spec.surface_options.scale,
-        translate: Vector3::new(t[0], t[1], t[2]),
-        ..SurfaceParams::default()
-    };
-    let surface = surface::from_triangles(&mesh.triangles, &params)?;
     let mut warnings = Vec::new();
     if mesh.dropped_degenerate > 0 {
         warnings.push(format!("dropped {} zero-area triangles", mesh.dropped_degenerate));
+    }
+    let repair = o.remove_interior || o.close_holes || o.rotate.is_some() || o.align_z;
+    let mut surface = if repair {
+        let raw = surface::from_triangles(&mesh.triangles, &SurfaceParams::default())?;
+        let params = crate::prepare::PrepareParams {
+            scale: o.scale,
+            translate: o.translate,
+            rotate: o
+                .rotate
+                .map(|degrees| crate::prepare::Rotation::Euler { degrees, center: None }),
+            remove_interior: o.remove_interior,
+            close_holes: o.close_holes,
+            align_z: o.align_z,
+            ..crate::prepare::PrepareParams::default()
+        };
+        let (s, report) = crate::prepare::prepare(&raw, &params)?;
+        if o.remove_interior {
+            warnings.push(format!("removed {} interior triangles", report.removed_triangles));
+        }
+        if let Some(h) = &report.holes {
+            let added: usize = h.holes.iter().map(|x| x.triangles_added).sum();
+            warnings.push(format!("closed holes with {added} triangles"));
+        }
+        if o.rotate.is_some() || o.align_z {
+            let t = &report.transform;
+            warnings.push(format!(
+                "surface transform x' = A·x + b, A = {:?}, b = {:?}",
+                t.linear, t.translation
+            ));
+        }
+        s
+    } else {
+        let t = o.translate;
+        let params = SurfaceParams {
+            scale: o.scale,
+            translate: Vector3::new(t[0], t[1], t[2]),
+            ..SurfaceParams::default()
+        };
+        surface::from_triangles(&mesh.triangles, &params)?
+    };
+    if let Some(sp) = &spec.spline {
+        use myomesh_proto::spec::SplineMethod;
+        let method = match sp.method {
+            SplineMethod::Periodic => crate::spline::FitMethod::Periodic,
+            SplineMethod::TripleWrap => crate::spline::FitMethod::TripleWrap,
+            SplineMethod::Plain => crate::spline::FitMethod::Plain,
+        };
+        let params = crate::spline::SplineParams {
+            method,
+            rings: sp.rings,
+            points: sp.points,
+            ..Default::default()
+        };
+        let (fitted, r) =
+            crate::spline::fit_surface(&surface, (sp.z_range[0], sp.z_range[1]), &params)?;
+        surface = fitted.to_surface(100, 100, true);
+        warnings.push(format!(
+            "meshing a {:?} spline fit of z ∈ [{}, {}]: data-point distance max {:.3}, rms {:.3}; seam tangent angle {:.3}°",
+            method, sp.z_range[0], sp.z_range[1], r.fit.max, r.fit.rms, r.seam.max_tangent_angle_deg
+        ));
     }
     let topo = surface.topology();
     if !topo.closed {
@@ -71,6 +133,96 @@ pub fn load_surface(spec: &JobSpec, base: &Path) -> Result<(Surface, Vec<String>
         ));
     }
     Ok((surface, warnings))
+}
+
+/// Tendon meshes attached to `muscle` and the fat layer around it (`spec`), written into
+/// `out`; one report per mesh.
+pub fn build_layers(
+    surface: &Surface,
+    muscle: &MeshResult,
+    spec: &myomesh_proto::spec::LayersSpec,
+    out: &Path,
+    timestamp: i32,
+) -> Result<(Vec<myomesh_proto::quality::LayerMeshReport>, Vec<String>), JobError> {
+    use crate::layers;
+    use myomesh_proto::quality::LayerMeshReport;
+    use myomesh_proto::spec::MeshSpec;
+    let mut reports = Vec::new();
+    let mut warnings = Vec::new();
+    let [z0, z1] = [muscle.mesh.node(0, 0, 0).z, muscle.mesh.node(0, 0, muscle.mesh.nz - 1).z];
+    let dz = (z1 - z0) / (muscle.mesh.nz - 1) as f64;
+    let slices_for = |z: [f64; 2]| (((z[1] - z[0]) / dz).round() as usize).max(2) / 2 * 2 + 1;
+    let mut tendons = Vec::new();
+    if let Some(z) = spec.distal {
+        tendons.push(("tendon1", z, layers::Attach::MuscleBottom, None));
+    }
+    if let Some(z) = spec.proximal {
+        tendons.push(("tendon2", z, layers::Attach::MuscleTop, None));
+    }
+    if let Some(z) = spec.heads {
+        tendons.push((
+            "tendon3",
+            z,
+            layers::Attach::Free,
+            Some(layers::SplitPlane::biceps_proximal()),
+        ));
+    }
+    let grid = muscle.mesh.nx;
+    for (name, z, attach, split) in tendons {
+        // No grid improvement on the thin tendon sections (measured: it leaves more inverted
+        // quads than it removes there); 40 boundary smoothing passes.
+        let mesh = MeshSpec {
+            z_range: z,
+            slices: slices_for(z),
+            grid,
+            points_per_ring: muscle.boundary[0].points.len(),
+            improve: false,
+            ..MeshSpec::default()
+        };
+        let t = layers::TendonSpec {
+            name: name.to_string(),
+            mesh,
+            attach,
+            split,
+            boundary_smoothing: 40,
+            ..layers::TendonSpec::default()
+        };
+        let tm = layers::tendon(surface, &t, Some(muscle))?;
+        let files = layers::write_tendon(out, &tm, timestamp)?;
+        for tube in &tm.tubes {
+            warnings.extend(tube.warnings.iter().cloned());
+            reports.push(LayerMeshReport {
+                name: tube.name.clone(),
+                nodes: [tube.mesh.nx, tube.mesh.ny, tube.mesh.nz],
+                min_scaled_jacobian: tube.quality.min_scaled_jacobian,
+                inverted_elements: tube.quality.inverted_elements,
+                interface_distance: tube.interface.map(|i| i.max_distance),
+                files: files
+                    .iter()
+                    .filter(|f| f.to_string_lossy().contains(&tube.name))
+                    .map(|f| f.to_string_lossy().into_owned())
+                    .collect(),
+            });
+        }
+    }
+    if spec.fat_thickness > 0.0 {
+        let fp = layers::FatParams {
+            thickness: spec.fat_thickness,
+            layers: spec.fat_layers,
+            ..layers::FatParams::default()
+        };
+        let fat = layers::fat_layer(&muscle.mesh, &fp)?;
+        let files = layers::write_fat(out, "fat", &fat, timestamp)?;
+        reports.push(LayerMeshReport {
+            name: "fat".to_string(),
+            nodes: [fat.ns, fat.nl, fat.nz],
+            min_scaled_jacobian: fat.quality.min_scaled_jacobian,
+            inverted_elements: fat.quality.inverted_elements,
+            interface_distance: Some(fat.interface_distance),
+            files: files.iter().map(|f| f.to_string_lossy().into_owned()).collect(),
+        });
+    }
+    Ok((reports, warnings))
 }
 
 /// Runs the job: surface → mesh → `mesh.vts`, `mesh.bin`, `quality.json` in `out`.
@@ -106,6 +258,20 @@ pub fn run(
     }
     let ts = output::timestamp(spec.output.timestamp);
     files.push(write("mesh.bin", &|p| output::write_mesh_bin(p, &result.mesh, ts))?);
+    let mut layers = Vec::new();
+    if let Some(ls) = &spec.layers {
+        // Tendons lie beyond the muscle's z-range: mesh them on the surface itself, not on a
+        // spline fit of the belly.
+        let full = if spec.spline.is_some() {
+            load_surface(&JobSpec { spline: None, ..spec.clone() }, base)?.0
+        } else {
+            surface.clone()
+        };
+        let (reports, w) = build_layers(&full, &result, ls, out, ts)?;
+        files.extend(reports.iter().flat_map(|r| r.files.iter().map(PathBuf::from)));
+        warnings.extend(w);
+        layers = reports;
+    }
     timer.laps.push(("output".to_string(), t_out.elapsed().as_secs_f64()));
     let [ex, ey, ez] = result.mesh.elements();
     let mut report = MeshReport {
@@ -117,6 +283,7 @@ pub fn run(
         untangled_nodes: result.untangle_moves,
         rejected_smoothing_moves: result.rejected_smoothing_moves,
         projected_grid_points: result.projected_grid_points,
+        layers,
         warnings,
     };
     report.seconds = start.elapsed().as_secs_f64();

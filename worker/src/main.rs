@@ -459,7 +459,16 @@ fn main() -> ExitCode {
     match run(&cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            // The chain of causes, each printed once: wrappers often already quote their source.
+            let mut msg = e.to_string();
+            for cause in e.chain().skip(1) {
+                let c = cause.to_string();
+                if !msg.contains(&c) {
+                    msg.push_str(": ");
+                    msg.push_str(&c);
+                }
+            }
+            eprintln!("error: {msg}");
             ExitCode::FAILURE
         }
     }
@@ -618,8 +627,13 @@ fn run(cli: &Cli) -> Result<()> {
             }
             println!("{}", myomesh_worker::bench::table(&rows));
             if *laplace {
-                println!("Laplace, Q1, Dirichlet 0/1 on a distorted box, multigrid-preconditioned CG (rel. tol 1e-10):");
-                println!("{:>12} {:>11} {:>10} {:>14}", "unknowns", "iterations", "seconds", "µs/unknown");
+                println!(
+                    "Laplace, Q1, Dirichlet 0/1 on a distorted box, multigrid-preconditioned CG (rel. tol 1e-10):"
+                );
+                println!(
+                    "{:>12} {:>11} {:>10} {:>14}",
+                    "unknowns", "iterations", "seconds", "µs/unknown"
+                );
                 for (n, it, t) in myomesh_worker::laplace::scaling_table(&[20, 32, 48, 64, 96]) {
                     println!("{n:>12} {it:>11} {t:>10.3} {:>14.2}", t * 1e6 / n as f64);
                 }

@@ -7,7 +7,7 @@ use myomesh_proto::spec::{FiberSpec, GradientSource, JobSpec, MeshSpec};
 use myomesh_proto::stl::{StlFormat, write_stl_file};
 use myomesh_worker::spline::{self, FitMethod, SplineParams, TubularSpline};
 use myomesh_worker::surface::Surface;
-use myomesh_worker::{imaging, job, layers, output, pipeline, progress::Silent, synth};
+use myomesh_worker::{imaging, job, output, pipeline, progress::Silent, synth};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -263,69 +263,16 @@ pub fn layers_cmd(quiet: bool, a: &LayersArgs) -> Result<()> {
         None,
         vec![mfile, mbin],
     ));
-    // Slices of a tendon: about the muscle's spacing, odd.
-    let dz = (a.muscle_z.1 - a.muscle_z.0) / (a.slices - 1) as f64;
-    let slices_for = |z: (f64, f64)| (((z.1 - z.0) / dz).round() as usize).max(2) / 2 * 2 + 1;
-    let mut tendons = Vec::new();
-    if let Some(z) = a.distal {
-        tendons.push(("tendon1", z, layers::Attach::MuscleBottom, None));
-    }
-    if let Some(z) = a.proximal {
-        tendons.push(("tendon2", z, layers::Attach::MuscleTop, None));
-    }
-    if let Some(z) = a.heads {
-        tendons.push((
-            "tendon3",
-            z,
-            layers::Attach::Free,
-            Some(layers::SplitPlane::biceps_proximal()),
-        ));
-    }
-    for (name, z, attach, split) in tendons {
-        let t = layers::TendonSpec {
-            name: name.to_string(),
-            mesh: spec(z, slices_for(z), false),
-            attach,
-            split,
-            boundary_smoothing: 40,
-            ..layers::TendonSpec::default()
-        };
-        let mesh = layers::tendon(&surface, &t, Some(&muscle))
-            .with_context(|| format!("{name} on z ∈ [{}, {}]", z.0, z.1))?;
-        let files = layers::write_tendon(&a.out, &mesh, ts)?;
-        for tube in &mesh.tubes {
-            let own: Vec<PathBuf> = files
-                .iter()
-                .filter(|f| f.to_string_lossy().contains(&tube.name))
-                .cloned()
-                .collect();
-            report.warnings.extend(tube.warnings.iter().cloned());
-            report.meshes.push(layer_report(
-                &tube.name,
-                &tube.mesh,
-                &tube.quality,
-                tube.interface.map(|i| i.max_distance),
-                own,
-            ));
-        }
-    }
-    let fat = layers::fat_layer(
-        &muscle.mesh,
-        &layers::FatParams {
-            thickness: a.fat_thickness,
-            layers: a.fat_layers,
-            ..layers::FatParams::default()
-        },
-    )?;
-    let files = layers::write_fat(&a.out, "fat", &fat, ts)?;
-    report.meshes.push(LayerMeshReport {
-        name: "fat".to_string(),
-        nodes: [fat.ns, fat.nl, fat.nz],
-        min_scaled_jacobian: fat.quality.min_scaled_jacobian,
-        inverted_elements: fat.quality.inverted_elements,
-        interface_distance: Some(fat.interface_distance),
-        files: files.iter().map(|f| f.to_string_lossy().into_owned()).collect(),
-    });
+    let ls = myomesh_proto::spec::LayersSpec {
+        distal: a.distal.map(|z| [z.0, z.1]),
+        proximal: a.proximal.map(|z| [z.0, z.1]),
+        heads: a.heads.map(|z| [z.0, z.1]),
+        fat_thickness: a.fat_thickness,
+        fat_layers: a.fat_layers,
+    };
+    let (meshes, warnings) = job::build_layers(&surface, &muscle, &ls, &a.out, ts)?;
+    report.meshes.extend(meshes);
+    report.warnings = warnings;
     report.seconds = start.elapsed().as_secs_f64();
     let json = a.out.join("layers.json");
     myomesh_proto::atomic::write_file(&json, report.to_json().as_bytes())?;

@@ -214,3 +214,32 @@ fn fibers_command_writes_both_files() {
     let size = std::fs::metadata(out.join("9x9fibers.bin")).unwrap().len();
     assert_eq!(size, 72 + 81 * 1481 * 24);
 }
+
+#[test]
+fn one_spec_from_the_atlas_export_to_muscle_and_fat() {
+    let dir = Scratch::new("spec-chain");
+    let atlas = data("left_biceps_brachii.stl");
+    let spec = format!(
+        r#"{{ "surface": {:?},
+             "surface_options": {{ "remove_interior": true, "close_holes": true, "translate": [0, 0, 635] }},
+             "spline": {{ "z_range": [70, 222] }},
+             "mesh": {{ "z_range": [72, 220], "slices": 21, "improve": true }},
+             "layers": {{ "distal": [30, 72], "fat_thickness": 8, "fat_layers": 3 }} }}"#,
+        atlas.to_str().unwrap()
+    );
+    std::fs::write(dir.path("spec.json"), spec).unwrap();
+    let o = worker(&[
+        "run",
+        dir.path("spec.json").to_str().unwrap(),
+        "--out",
+        dir.path("o").to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let q = std::fs::read_to_string(dir.path("o/quality.json")).unwrap();
+    assert_eq!(json_number(&q, "inverted_elements"), 0.0, "{q}");
+    assert!(q.contains("removed 2124 interior triangles"), "{q}");
+    assert!(q.contains("\"name\": \"fat\""), "{q}");
+    for f in ["mesh.vts", "fat.vts", "fat.bin"] {
+        assert!(dir.path("o").join(f).is_file(), "{f}");
+    }
+}
