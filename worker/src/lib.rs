@@ -8,6 +8,10 @@
 //!   ─improve─▶ QuadGrid ─stack─▶ HexMesh ─quality─▶ MeshQuality ─output─▶ files
 //! ```
 //!
+//! Alg. 2 continues `HexMesh ─laplace─▶ Potential ─trace─▶ Streamlines ─fibers─▶ FiberGrid`
+//! ([`fiber_pipeline`]); [`prepare`], [`imaging`] and [`spline`] make surfaces, [`layers`]
+//! builds tendon and fat meshes around the muscle.
+//!
 //! Stages do no network IO and never print; progress goes through [`progress::Progress`].
 //! [`pipeline`] chains the stages; [`job`] runs a whole job spec from files to files; [`synth`] generates synthetic muscle surfaces
 //! for tests, benchmarks and the demo.
