@@ -373,11 +373,17 @@ impl FiberSpec {
                 self.fibers,
                 format!("an odd integer in [3, {}]", limits::FIBERS),
             );
-        } else if self.fine > 0 && (self.fibers - 1) % (self.fine + 1) != 0 {
+        } else if self.fine > 0
+            && ((self.fibers - 1) % (self.fine + 1) != 0 || (self.fibers - 1) / (self.fine + 1) < 2)
+        {
             c.fail(
                 "fibers.fine",
                 self.fine,
-                format!("m with (m + 1) dividing N − 1 = {} (m = 0, 1, 3, …)", self.fibers - 1),
+                format!(
+                    "m with (m + 1) dividing N − 1 = {} and at least 3 traced key fibers per direction \
+                     ((N − 1)/(m + 1) ≥ 2)",
+                    self.fibers - 1
+                ),
             );
         }
         if !(self.step.is_finite() && self.step > 0.0 && self.step <= 1e6) {

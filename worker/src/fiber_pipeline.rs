@@ -12,9 +12,10 @@
 //! next one inwards (the diagonal at the corners), leaves the surface's cross-section at z_k.
 //! The surface fibers thus follow the traced interior fibers instead of the slices' index
 //! lines, which twist relative to the flow (measured on the biceps, 33 × 33: length variance
-//! 0.47 with index-line surface fibers). Interior key fibers are traced from the middle
-//! slice in both directions; the outermost ring of fibers lies on the muscle surface and is
-//! taken from the slices' boundary (as the original takes it from the surface rings).
+//! 0.47 with index-line surface fibers). Where no second interior fiber exists (a 3 × 3 key
+//! grid), the ray points from the interior fiber to the provisional surface fiber on the
+//! slices' boundary index line, which also anchors the repair of interior fibers next to the
+//! surface before the final ring is built.
 
 use crate::fibers::{self, FiberGrid, SampleParams};
 use crate::geom::{Point2, Point3};
@@ -45,6 +46,11 @@ pub enum FiberError {
     #[error("streamline tracing: {0}")]
     Trace(#[from] trace::TraceError),
     #[error(
+        "none of the {traced} streamlines reached both end planes; the flow field or the step is \
+         unusable here (try --step 0.01, --refinement 2, or check the z-range)"
+    )]
+    NothingTraced { traced: usize },
+    #[error(
         "{invalid} of {total} fibers stayed invalid after repair (no valid neighbours on both \
          sides); try a smaller --step, --refinement 2, or a z-range further inside the muscle"
     )]
@@ -72,6 +78,7 @@ pub struct FiberResult {
     pub clamped: usize,
     pub global_searches: usize,
     pub stage_seconds: Vec<(String, f64)>,
+    pub warnings: Vec<String>,
 }
 
 /// Runs Alg. 2 on a prepared surface. `mesh` gives the 3D mesh's options (its z-range is
@@ -124,7 +131,19 @@ pub fn fibers3d(
     if info.unrepaired > 0 {
         return Err(FiberError::Unrepaired { invalid: info.unrepaired, total: grid.nx * grid.ny });
     }
-    let sections = cross_sections(surface, &grid)?;
+    if key_traced(&stats) == 0 && stats.traced > 0 {
+        return Err(FiberError::NothingTraced { traced: stats.traced });
+    }
+    let mut warnings = Vec::new();
+    if 2 * key_traced(&stats) < stats.traced {
+        warnings.push(format!(
+            "only {} of {} streamlines reached both end planes (or were completed); the others \
+             were interpolated from their neighbours",
+            key_traced(&stats),
+            stats.traced
+        ));
+    }
+    let sections = cross_sections(surface, &grid, mesh.multiple_loops)?;
     surface_fibers(&sections, &mut grid);
     if repaired > 0 {
         for (f, &bad) in invalid.iter().enumerate() {
@@ -159,6 +178,7 @@ pub fn fibers3d(
         clamped,
         global_searches: stats.global_searches,
         stage_seconds: laps,
+        warnings,
     })
 }
 
@@ -173,6 +193,10 @@ struct KeyStats {
     reached: usize,
     completed: usize,
     global_searches: usize,
+}
+
+fn key_traced(s: &KeyStats) -> usize {
+    s.reached + s.completed
 }
 
 /// Position of key fiber (i, j) in the mesh's index space.
@@ -283,7 +307,11 @@ fn key_fibers(
 }
 
 /// The surface's cross-section at every fiber level.
-fn cross_sections(surface: &Surface, grid: &FiberGrid) -> Result<Vec<Vec<Point2>>, FiberError> {
+fn cross_sections(
+    surface: &Surface,
+    grid: &FiberGrid,
+    loops: myomesh_proto::spec::MultipleLoops,
+) -> Result<Vec<Vec<Point2>>, FiberError> {
     let zindex = rings::ZIndex::new(surface);
     let f = grid.valid.iter().position(|&v| v).unwrap_or(0);
     let fiber = &grid.points[f * grid.n_points..(f + 1) * grid.n_points];
@@ -291,7 +319,7 @@ fn cross_sections(surface: &Surface, grid: &FiberGrid) -> Result<Vec<Vec<Point2>
         .iter()
         .enumerate()
         .map(|(k, p)| {
-            rings::slice_at(surface, &zindex, k, p.z, &rings::RingParams::default())
+            rings::slice_at(surface, &zindex, k, p.z, &rings::RingParams { multiple_loops: loops })
                 .map(|r| r.ring.points)
                 .map_err(|e| FiberError::Mesh(MeshError::from(e)))
         })
@@ -348,12 +376,6 @@ fn surface_fibers(sections: &[Vec<Point2>], grid: &mut FiberGrid) {
         let z = grid.fiber(1, 1)[k].z;
         let level = grid.level(k);
         let at = |i: usize, j: usize| level[j * nx + i];
-        let centre = crate::geom::vertex_mean(
-            &(1..ny - 1)
-                .flat_map(|j| (1..nx - 1).map(move |i| (i, j)))
-                .map(|(i, j)| at(i, j))
-                .collect::<Vec<_>>(),
-        );
         for (q, &(i, j)) in boundary.iter().enumerate() {
             // The interior neighbour one step in, and the next one further in.
             let step = |c: usize, n: usize| {
@@ -372,7 +394,8 @@ fn surface_fibers(sections: &[Vec<Point2>], grid: &mut FiberGrid) {
             let p2 = if inside(i2, nx) && inside(j2, ny) {
                 at(i2 as usize, j2 as usize)
             } else {
-                centre
+                // No second fiber inwards: point from p1 towards this fiber's current position.
+                p1 - (at(i, j) - p1)
             };
             let hit = ray_exit(ring, p1, p1 - p2).unwrap_or_else(|| nearest_on_ring(ring, p1));
             out[q].push(Point3::new(hit.x, hit.y, z));

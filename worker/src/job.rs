@@ -364,6 +364,7 @@ pub fn run_fibers(
         }
     };
     warnings.extend(r.mesh.warnings.iter().cloned());
+    warnings.extend(r.warnings.iter().cloned());
     let mut stage_seconds = vec![("surface".to_string(), t_surface)];
     stage_seconds.extend(r.stage_seconds.iter().cloned());
     stage_seconds.push(("output".to_string(), t_out.elapsed().as_secs_f64()));

@@ -102,6 +102,12 @@ enum Command {
         /// Do not untangle and smooth the slices of the 3D mesh.
         #[arg(long)]
         no_improve: bool,
+        /// Slice triangulation of the 3D mesh (as for mesh3d).
+        #[arg(long, default_value = "fan")]
+        triangulation: Triangulation,
+        /// Parameter domain of the 3D mesh (as for mesh3d).
+        #[arg(long, default_value = "circle2")]
+        domain: Domain,
         /// Output directory.
         #[arg(long)]
         out: PathBuf,
@@ -223,7 +229,7 @@ enum Command {
         #[arg(long, value_parser = parse_range, allow_hyphen_values = true)]
         heads: Option<(f64, f64)>,
         /// Fat layer thickness, surface units.
-        #[arg(long, default_value_t = 10.0)]
+        #[arg(long, default_value_t = 10.0, allow_hyphen_values = true)]
         fat_thickness: f64,
         /// Element layers through the fat.
         #[arg(long, default_value_t = 4)]
@@ -310,7 +316,7 @@ struct MeshArgs {
     #[arg(long, default_value = "error", value_parser = parse_loops)]
     loops: MultipleLoops,
     /// Scale factor applied to the surface first (0.1: mm → cm).
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, allow_hyphen_values = true)]
     scale: f64,
     /// Translation X,Y,Z applied after scaling.
     #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true)]
@@ -509,9 +515,11 @@ fn run(cli: &Cli) -> Result<()> {
             element_length,
             corner_stretch,
             no_improve,
+            triangulation,
+            domain,
             out,
         } => {
-            let mut spec = mesh.spec(Triangulation::Fan, Domain::Circle2, !*no_improve);
+            let mut spec = mesh.spec(*triangulation, *domain, !*no_improve);
             spec.fibers = Some(FiberSpec {
                 z_range: [mesh.z_range.0, mesh.z_range.1],
                 fibers: *fibers,

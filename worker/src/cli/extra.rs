@@ -97,6 +97,9 @@ pub fn spline_cmd(
     out: &Path,
 ) -> Result<()> {
     let start = Instant::now();
+    if !(4..=1000).contains(&rings) || !(6..=1000).contains(&points) {
+        bail!("--rings must be in [4, 1000] and --points in [6, 1000] (got {rings} and {points})");
+    }
     let surface = load(input)?;
     let params = SplineParams { method, rings, points, ..SplineParams::default() };
     let (s, report) = spline::fit_surface(&surface, z, &params)?;
@@ -119,6 +122,9 @@ pub fn phantom_cmd(quiet: bool, shape: &str, slices: usize, out: &Path) -> Resul
     let s = synth::MuscleShape::named(shape).with_context(|| {
         format!("unknown shape {shape:?}: use {}", synth::PRESET_NAMES.join(", "))
     })?;
+    if !(2..=2000).contains(&slices) {
+        bail!("--slices must be in [2, 2000] (got {slices})");
+    }
     let params = imaging::PhantomParams { slices, ..imaging::PhantomParams::default() };
     let (images, stack) = imaging::phantom_stack(&s, &params)?;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
@@ -162,6 +168,9 @@ pub fn images_cmd(
     out: &Path,
 ) -> Result<()> {
     let start = Instant::now();
+    if !(6..=1000).contains(&points) {
+        bail!("--points must be in [6, 1000] (got {points})");
+    }
     let files = imaging::list_stack(&[stack_dir.to_path_buf()])?;
     let images = imaging::read_stack(&files)?;
     let params = imaging::StackParams {
