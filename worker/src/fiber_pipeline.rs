@@ -400,10 +400,137 @@ fn surface_fibers(sections: &[Vec<Point2>], grid: &mut FiberGrid) {
             let hit = ray_exit(ring, p1, p1 - p2).unwrap_or_else(|| nearest_on_ring(ring, p1));
             out[q].push(Point3::new(hit.x, hit.y, z));
         }
+        // Side fibers: equidistant in arc length along the cross-section between the corner
+        // fibers' points (as the original samples ring sections between corner streamlines,
+        // reference §2.4 step 09), which keeps them in order along the surface. A corner whose
+        // quad would not be convex (its two surface edges turn the wrong way) moves to the ring
+        // vertex near it that makes the quad most convex, and its two sides are placed again.
+        let cum = arc_lengths(ring);
+        let corners = [(0, 0), (nx - 1, 0), (nx - 1, ny - 1), (0, ny - 1)];
+        let idx =
+            |c: (usize, usize)| boundary.iter().position(|&b| b == c).expect("boundary fiber");
+        let mut corner_pts: Vec<Point2> =
+            corners.iter().map(|&c| Point2::new(out[idx(c)][k].x, out[idx(c)][k].y)).collect();
+        let mut sides = place_sides(ring, &cum, &corner_pts, nx, ny);
+        for (c, &(ci, cj)) in corners.iter().enumerate() {
+            let (ai, bj) = (if ci == 0 { 1 } else { ci - 1 }, if cj == 0 { 1 } else { cj - 1 });
+            let (i0, j0) = (ci.min(ai), cj.min(bj));
+            let node = |i: usize, j: usize, corner: Point2| {
+                if (i, j) == (ci, cj) {
+                    corner
+                } else if i == 0 || j == 0 || i == nx - 1 || j == ny - 1 {
+                    sides.iter().find(|s| (s.0, s.1) == (i, j)).map_or(corner, |s| s.2)
+                } else {
+                    at(i, j)
+                }
+            };
+            let quad = |p: Point2| {
+                [node(i0, j0, p), node(i0 + 1, j0, p), node(i0 + 1, j0 + 1, p), node(i0, j0 + 1, p)]
+            };
+            let here = quad_min_turn(&quad(corner_pts[c]));
+            if here > 0.0 {
+                continue;
+            }
+            let reach = (node(ai, cj, corner_pts[c]) - node(ci, bj, corner_pts[c])).norm();
+            let best = ring
+                .iter()
+                .copied()
+                .filter(|v| (v - corner_pts[c]).norm() <= reach)
+                .map(|v| (quad_min_turn(&quad(v)), v))
+                .fold((here, corner_pts[c]), |x, y| if y.0 > x.0 { y } else { x });
+            corner_pts[c] = best.1;
+        }
+        sides = place_sides(ring, &cum, &corner_pts, nx, ny);
+        for (c, &corner) in corners.iter().enumerate() {
+            out[idx(corner)][k] = Point3::new(corner_pts[c].x, corner_pts[c].y, z);
+        }
+        for (i, j, p) in sides {
+            out[idx((i, j))][k] = Point3::new(p.x, p.y, z);
+        }
     }
     for (q, &(i, j)) in boundary.iter().enumerate() {
         grid.set(i, j, &out[q]);
     }
+}
+
+/// The non-corner surface fibers (i, j, position) equidistant in arc length between the four
+/// corner points, counter-clockwise: side 0 is j = 0 (i ascending), then i = nx − 1, j = ny − 1
+/// (i descending) and i = 0.
+fn place_sides(
+    ring: &[Point2],
+    cum: &[f64],
+    corners: &[Point2],
+    nx: usize,
+    ny: usize,
+) -> Vec<(usize, usize, Point2)> {
+    let total = cum[ring.len()];
+    let s: Vec<f64> = corners.iter().map(|&c| arc_position(ring, cum, c)).collect();
+    let mut out = Vec::with_capacity(2 * (nx + ny));
+    for side in 0..4 {
+        let (s0, s1) = (s[side], s[(side + 1) % 4]);
+        let span = (s1 - s0).rem_euclid(total);
+        let count = if side % 2 == 0 { nx - 1 } else { ny - 1 };
+        for m in 1..count {
+            let (i, j) = match side {
+                0 => (m, 0),
+                1 => (nx - 1, m),
+                2 => (nx - 1 - m, ny - 1),
+                _ => (0, ny - 1 - m),
+            };
+            out.push((i, j, point_at_arc(ring, cum, s0 + span * m as f64 / count as f64)));
+        }
+    }
+    out
+}
+
+/// Smallest sine of a corner turn of the quad (counter-clockwise; negative: reflex).
+fn quad_min_turn(q: &[Point2; 4]) -> f64 {
+    (0..4)
+        .map(|m| {
+            let (a, b, c) = (q[m], q[(m + 1) % 4], q[(m + 2) % 4]);
+            let (u, v) = (b - a, c - b);
+            let l = u.norm() * v.norm();
+            if l > 0.0 { crate::geom::cross2(u, v) / l } else { -1.0 }
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// Cumulative arc length at each vertex of the closed polygon; entry n is the perimeter.
+fn arc_lengths(ring: &[Point2]) -> Vec<f64> {
+    let n = ring.len();
+    let mut cum = Vec::with_capacity(n + 1);
+    cum.push(0.0);
+    for e in 0..n {
+        cum.push(cum[e] + (ring[(e + 1) % n] - ring[e]).norm());
+    }
+    cum
+}
+
+/// Arc-length position of the point of the polygon nearest to p.
+fn arc_position(ring: &[Point2], cum: &[f64], p: Point2) -> f64 {
+    let n = ring.len();
+    let mut best = (f64::INFINITY, 0.0);
+    for e in 0..n {
+        let (a, b) = (ring[e], ring[(e + 1) % n]);
+        let ab = b - a;
+        let l2 = ab.norm_squared();
+        let t = if l2 > 0.0 { ((p - a).dot(&ab) / l2).clamp(0.0, 1.0) } else { 0.0 };
+        let d = (a + ab * t - p).norm_squared();
+        if d < best.0 {
+            best = (d, cum[e] + t * (cum[e + 1] - cum[e]));
+        }
+    }
+    best.1
+}
+
+/// The polygon point at arc length s (taken modulo the perimeter).
+fn point_at_arc(ring: &[Point2], cum: &[f64], s: f64) -> Point2 {
+    let n = ring.len();
+    let s = s.rem_euclid(cum[n]);
+    let e = cum.partition_point(|&c| c <= s).saturating_sub(1).min(n - 1);
+    let len = cum[e + 1] - cum[e];
+    let t = if len > 0.0 { (s - cum[e]) / len } else { 0.0 };
+    ring[e] + (ring[(e + 1) % n] - ring[e]) * t
 }
 
 /// The first crossing of the ray p + t·d (t > 0) with the closed polygon — for p inside,
