@@ -7,12 +7,13 @@
 //! (i/(K−1)·(nx−1), j/(K−1)·(ny−1)) of the mesh's grid (bilinear in its quads): the seeds are
 //! at regular subdivisions of the 3D elements [seed 1.4.6], as dense as asked.
 //!
-//! The outermost ring of fibers lies on the muscle surface. At every fiber level z_k it is the
-//! point where the ray from the neighbouring interior fiber, continuing the direction from the
-//! next one inwards (the diagonal at the corners), leaves the surface's cross-section at z_k.
-//! The surface fibers thus follow the traced interior fibers instead of the slices' index
-//! lines, which twist relative to the flow (measured on the biceps, 33 × 33: length variance
-//! 0.47 with index-line surface fibers). Where no second interior fiber exists (a 3 × 3 key
+//! The outermost ring of fibers lies on the muscle surface. At every fiber level z_k the four
+//! corner fibers are where the diagonal ray from the neighbouring interior fiber, continuing the
+//! direction from the next one inwards, leaves the surface's cross-section at z_k; the other
+//! surface fibers are equidistant in arc length between them. The surface fibers thus follow
+//! the traced interior fibers instead of the slices' index lines, which twist relative to the
+//! flow (measured on the biceps, 33 × 33: length variance 0.47 with index-line surface fibers;
+//! 17 × 17: 0.041 with rays for every surface fiber, 0.026 with arc-equidistant sides). Where no second interior fiber exists (a 3 × 3 key
 //! grid), the ray points from the interior fiber to the provisional surface fiber on the
 //! slices' boundary index line, which also anchors the repair of interior fibers next to the
 //! surface before the final ring is built.
