@@ -31,6 +31,12 @@ pub enum JobError {
     Spline(#[from] crate::spline::SplineError),
     #[error("layers: {0}")]
     Layers(#[from] crate::layers::LayerError),
+    #[error(
+        "layers: {name} z-range [{bottom}, {top}] reaches into the muscle's [{}, {}]; a tendon may \
+         only touch one of its end planes",
+        muscle[0], muscle[1]
+    )]
+    TendonOverlap { name: &'static str, bottom: f64, top: f64, muscle: [f64; 2] },
     #[error("cannot write {path}: {source}")]
     Write { path: PathBuf, source: std::io::Error },
 }
@@ -168,6 +174,17 @@ pub fn build_layers(
         ));
     }
     let grid = muscle.mesh.nx;
+    for (name, z, _, _) in &tendons {
+        // A tendon may touch the muscle's end planes but not reach into its belly.
+        if z[0] < z1 - 1e-9 * (z1 - z0) && z[1] > z0 + 1e-9 * (z1 - z0) {
+            return Err(JobError::TendonOverlap {
+                name,
+                bottom: z[0],
+                top: z[1],
+                muscle: [z0, z1],
+            });
+        }
+    }
     for (name, z, attach, split) in tendons {
         // No grid improvement on the thin tendon sections (measured: it leaves more inverted
         // quads than it removes there); 40 boundary smoothing passes.
