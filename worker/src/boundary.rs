@@ -201,6 +201,13 @@ fn closest_point(pts: &[Point2], target: Point2) -> OnRing {
     best.1
 }
 
+/// `m` points at arc-length spacing L/m along the closed ccw polygon, counter-clockwise from
+/// the polygon's point nearest to `target` (the seed's first start-point condition): how
+/// [`sample`] continues a ring, for stages that build rings one at a time.
+pub fn equidistant_from(pts: &[Point2], target: Point2, m: usize) -> Vec<Point2> {
+    equidistant(pts, closest_point(pts, target), m)
+}
+
 /// `m` points at arc-length spacing L/m along the closed polygon, counter-clockwise from `start`.
 fn equidistant(pts: &[Point2], start: OnRing, m: usize) -> Vec<Point2> {
     let n = pts.len();

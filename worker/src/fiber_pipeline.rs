@@ -19,7 +19,7 @@
 //! surface before the final ring is built.
 
 use crate::fibers::{self, FiberGrid, SampleParams};
-use crate::geom::{Point2, Point3};
+use crate::geom::{Point2, Point3, point_in_polygon};
 use crate::laplace::{self, Boundary, Element, LaplaceParams, Potential};
 use crate::pipeline::{self, MeshError, MeshParams, MeshResult};
 use crate::progress::{Progress, Stage};
@@ -348,18 +348,6 @@ fn contain(sections: &[Vec<Point2>], grid: &mut FiberGrid) -> usize {
         }
     }
     moved
-}
-
-fn point_in_polygon(p: Point2, poly: &[Point2]) -> bool {
-    let mut inside = false;
-    let n = poly.len();
-    for e in 0..n {
-        let (a, b) = (poly[e], poly[(e + 1) % n]);
-        if (a.y > p.y) != (b.y > p.y) && p.x < a.x + (p.y - a.y) / (b.y - a.y) * (b.x - a.x) {
-            inside = !inside;
-        }
-    }
-    inside
 }
 
 /// Builds the surface ring of fibers from the interior ones (see the module documentation).

@@ -66,6 +66,19 @@ pub fn perimeter(points: &[Point2]) -> f64 {
     (0..n).map(|i| (points[(i + 1) % n] - points[i]).norm()).sum()
 }
 
+/// Whether p lies inside the closed polygon (even-odd rule; boundary points either way).
+pub fn point_in_polygon(p: Point2, poly: &[Point2]) -> bool {
+    let mut inside = false;
+    let n = poly.len();
+    for e in 0..n {
+        let (a, b) = (poly[e], poly[(e + 1) % n]);
+        if (a.y > p.y) != (b.y > p.y) && p.x < a.x + (p.y - a.y) / (b.y - a.y) * (b.x - a.x) {
+            inside = !inside;
+        }
+    }
+    inside
+}
+
 /// Axis-aligned bounding box of plane points.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Aabb2 {

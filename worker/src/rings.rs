@@ -216,7 +216,7 @@ pub fn slice_at(
 }
 
 /// The cut point of surface edge (a, b) with the plane z: exact at a vertex on the plane.
-fn cut_point(surface: &Surface, (a, b): (u32, u32), z: f64) -> Point2 {
+pub(crate) fn cut_point(surface: &Surface, (a, b): (u32, u32), z: f64) -> Point2 {
     let (pa, pb) = (surface.vertices[a as usize], surface.vertices[b as usize]);
     // Interpolate from the endpoint below towards the one above (at or above the plane).
     let (lo, hi) = if pa.z < z { (pa, pb) } else { (pb, pa) };

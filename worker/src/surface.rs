@@ -222,6 +222,28 @@ fn weld(points: &[Point3], tolerance: f64) -> (Vec<Point3>, Vec<u32>) {
     (reps, index)
 }
 
+/// A closed tube of `n` rings × `m` vertices: `vertices` holds the rings (ring k, vertex j at
+/// k·m + j, counter-clockwise seen from +z, rings bottom to top) followed by the bottom and top
+/// cap centres; the caps are fans to them. Triangles are outward-oriented.
+pub fn closed_tube(vertices: Vec<Point3>, m: usize, n: usize) -> Surface {
+    let (bottom, top) = ((m * n) as u32, (m * n + 1) as u32);
+    let v = |k: usize, j: usize| (k * m + j % m) as u32;
+    let mut triangles = Vec::with_capacity(2 * m * n);
+    for j in 0..m {
+        triangles.push([bottom, v(0, j + 1), v(0, j)]);
+    }
+    for k in 0..n - 1 {
+        for j in 0..m {
+            triangles.push([v(k, j), v(k, j + 1), v(k + 1, j + 1)]);
+            triangles.push([v(k, j), v(k + 1, j + 1), v(k + 1, j)]);
+        }
+    }
+    for j in 0..m {
+        triangles.push([top, v(n - 1, j), v(n - 1, j + 1)]);
+    }
+    Surface { vertices, triangles }
+}
+
 /// Keeps only the vertices the triangles use (in their original order) and re-indexes.
 pub(crate) fn compact(vertices: &[Point3], triangles: Vec<[u32; 3]>) -> Surface {
     let mut new_index = vec![u32::MAX; vertices.len()];

@@ -264,26 +264,11 @@ impl MuscleShape {
                 vertices.push(Point3::new(q.x, q.y, z));
             }
         }
-        let (bottom, top) = ((m * n) as u32, (m * n + 1) as u32);
         for z in [0.0, self.length] {
             let c = self.centre(z);
             vertices.push(Point3::new(c.x, c.y, z));
         }
-        let v = |k: usize, j: usize| (k * m + j % m) as u32;
-        let mut triangles = Vec::with_capacity(2 * m * n);
-        for j in 0..m {
-            triangles.push([bottom, v(0, j + 1), v(0, j)]);
-        }
-        for k in 0..n - 1 {
-            for j in 0..m {
-                triangles.push([v(k, j), v(k, j + 1), v(k + 1, j + 1)]);
-                triangles.push([v(k, j), v(k + 1, j + 1), v(k + 1, j)]);
-            }
-        }
-        for j in 0..m {
-            triangles.push([top, v(n - 1, j), v(n - 1, j + 1)]);
-        }
-        Surface { vertices, triangles }
+        crate::surface::closed_tube(vertices, m, n)
     }
 
     /// [`MuscleShape::surface`] as a triangle soup (e.g. to write an STL).

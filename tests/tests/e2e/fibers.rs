@@ -6,23 +6,11 @@ use myomesh_proto::fibers::FiberFile;
 use myomesh_proto::quality::FiberReport;
 use myomesh_proto::spec::{FiberSpec, JobSpec};
 use myomesh_tests::{Scratch, data, read_back};
-use myomesh_worker::geom::Point2;
+use myomesh_worker::geom::{Point2, point_in_polygon};
 use myomesh_worker::job;
 use myomesh_worker::progress::Silent;
 use myomesh_worker::rings::{self, RingParams, ZIndex};
 use std::path::Path;
-
-fn point_in_polygon(p: Point2, poly: &[Point2]) -> bool {
-    let mut inside = false;
-    let n = poly.len();
-    for e in 0..n {
-        let (a, b) = (poly[e], poly[(e + 1) % n]);
-        if (a.y > p.y) != (b.y > p.y) && p.x < a.x + (p.y - a.y) / (b.y - a.y) * (b.x - a.x) {
-            inside = !inside;
-        }
-    }
-    inside
-}
 
 /// Distance from p to the polygon's edges.
 fn distance_to_polygon(p: Point2, poly: &[Point2]) -> f64 {

@@ -63,20 +63,5 @@ pub fn rings_to_surface(rings: &[Vec<Point3>]) -> Result<Surface, ImagingError> 
         let sum = r.iter().fold(Vector3::zeros(), |s, p| s + p.coords);
         vertices.push(Point3::from(sum / m as f64));
     }
-    let (bottom, top) = ((m * n) as u32, (m * n + 1) as u32);
-    let v = |k: usize, j: usize| (k * m + j % m) as u32;
-    let mut triangles = Vec::with_capacity(2 * m * n);
-    for j in 0..m {
-        triangles.push([bottom, v(0, j + 1), v(0, j)]);
-    }
-    for k in 0..n - 1 {
-        for j in 0..m {
-            triangles.push([v(k, j), v(k, j + 1), v(k + 1, j + 1)]);
-            triangles.push([v(k, j), v(k + 1, j + 1), v(k + 1, j)]);
-        }
-    }
-    for j in 0..m {
-        triangles.push([top, v(n - 1, j), v(n - 1, j + 1)]);
-    }
-    Ok(Surface { vertices, triangles })
+    Ok(crate::surface::closed_tube(vertices, m, n))
 }

@@ -211,16 +211,7 @@ pub fn all_loops(surface: &Surface, index: usize, z: f64) -> Result<Vec<Vec<Poin
     Ok(loops)
 }
 
-/// The cut point of surface edge (a, b) with the plane z, as [`crate::rings`] computes it.
-fn cut_point(surface: &Surface, (a, b): (u32, u32), z: f64) -> Point2 {
-    let (pa, pb) = (surface.vertices[a as usize], surface.vertices[b as usize]);
-    let (lo, hi) = if pa.z < z { (pa, pb) } else { (pb, pa) };
-    if hi.z == z {
-        return Point2::new(hi.x, hi.y);
-    }
-    let t = (z - lo.z) / (hi.z - lo.z);
-    Point2::new(lo.x + t * (hi.x - lo.x), lo.y + t * (hi.y - lo.y))
-}
+use crate::rings::cut_point;
 
 #[cfg(test)]
 mod tests {

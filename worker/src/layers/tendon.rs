@@ -4,7 +4,7 @@
 use super::LayerError;
 use super::section::{Side, SplitPlane};
 use crate::boundary::{self, BoundaryParams, BoundaryRing};
-use crate::geom::{Point2, Vector2};
+use crate::geom::Point2;
 use crate::harmonic;
 use crate::improve::{self, ImproveParams};
 use crate::pipeline::{MeshError, MeshParams, MeshResult, grid_corner_points};
@@ -276,7 +276,8 @@ fn attached_tube(
     let order: Vec<usize> = if kt == 0 { (1..zs.len()).collect() } else { (0..kt).rev().collect() };
     let mut prev = shared.points[0];
     for &k in &order {
-        let mut points = equidistant_from(&rings[k].points, prev, spec.mesh.points_per_ring);
+        let mut points =
+            boundary::equidistant_from(&rings[k].points, prev, spec.mesh.points_per_ring);
         prev = points[0];
         smooth_boundary(&mut points, spec.boundary_smoothing);
         boundary[k] = Some(BoundaryRing { index: k, z: zs[k], points });
@@ -335,44 +336,6 @@ fn mesh_slice(ring: &BoundaryRing, spec: &TendonSpec) -> Result<Vec<Point2>, Lay
         improve::improve(&mut points, m.grid, &ip);
     }
     Ok(points)
-}
-
-/// `m` points at arc-length spacing L/m along the closed ccw polygon, counter-clockwise from
-/// the polygon's point nearest to `target` (the plumb foot p + t·u, t = (target − p)·u/|u|²
-/// clamped to the edge) [seed 1.4.1, as `boundary::sample` continues a ring's start point].
-fn equidistant_from(pts: &[Point2], target: Point2, m: usize) -> Vec<Point2> {
-    let n = pts.len();
-    let mut best = (f64::INFINITY, 0usize, 0.0f64);
-    for e in 0..n {
-        let (p, q) = (pts[e], pts[(e + 1) % n]);
-        let u: Vector2 = q - p;
-        let len2 = u.norm_squared();
-        let s = if len2 > 0.0 { ((target - p).dot(&u) / len2).clamp(0.0, 1.0) } else { 0.0 };
-        let d = (p + u * s - target).norm_squared();
-        if d < best.0 {
-            best = (d, e, s);
-        }
-    }
-    let lengths: Vec<f64> = (0..n).map(|e| (pts[(e + 1) % n] - pts[e]).norm()).collect();
-    let h = lengths.iter().sum::<f64>() / m as f64;
-    let point = |e: usize, s: f64| pts[e] + (pts[(e + 1) % n] - pts[e]) * s;
-    let (mut e, s) = (best.1, best.2);
-    let mut out = vec![point(e, s)];
-    let mut pos = s * lengths[e];
-    let mut left = h;
-    while out.len() < m {
-        let rest = lengths[e] - pos;
-        if left <= rest && lengths[e] > 0.0 {
-            pos += left;
-            out.push(point(e, pos / lengths[e]));
-            left = h;
-        } else {
-            left -= rest;
-            e = (e + 1) % n;
-            pos = 0.0;
-        }
-    }
-    out
 }
 
 /// `passes` Jacobi passes p_s ← p_s + ½((p_{s−1} + p_{s+1})/2 − p_s) on the closed ring of
