@@ -116,15 +116,7 @@ fn step(mask: &Mask, p: (i64, i64), back: usize) -> Option<((i64, i64), usize)> 
 mod tests {
     use super::*;
 
-    fn mask_from(rows: &[&str]) -> Mask {
-        let mut m = Mask::new(rows[0].len(), rows.len());
-        for (r, line) in rows.iter().enumerate() {
-            for (c, ch) in line.chars().enumerate() {
-                m.set(c, r, ch == '#');
-            }
-        }
-        m
-    }
+    use crate::imaging::raster::tests::mask_from;
 
     #[test]
     fn square_contour_is_its_ring_of_boundary_pixels() {

@@ -220,10 +220,11 @@ fn filter3x3(mask: &Mask, or: bool) -> Mask {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
-    fn mask_from(rows: &[&str]) -> Mask {
+    /// A mask from text rows, '#' set (shared by the imaging tests).
+    pub(crate) fn mask_from(rows: &[&str]) -> Mask {
         let mut m = Mask::new(rows[0].len(), rows.len());
         for (r, line) in rows.iter().enumerate() {
             for (c, ch) in line.chars().enumerate() {
