@@ -8,6 +8,8 @@
 //! * [`vtk`] — VTK XML writers for ParaView (structured grids, later polylines).
 //! * [`spec`] — the job spec: what a user asks for, with validation of every field.
 //! * [`quality`] — the quality report written as `quality.json`.
+//! * [`estimate`] — ranks, memory, output bytes and time of a job, from its spec alone.
+//! * [`api`] — the HTTP service's wire types (server, client and worker pools).
 //!
 //! This is the only crate of the workspace that serializes (serde); the pipeline in
 //! `myomesh-worker` fills these types and never formats bytes itself.
@@ -18,5 +20,7 @@ pub mod vtk;
 pub mod spec;
 pub mod quality;
 pub mod atomic;
+pub mod estimate;
+pub mod api;
 #[cfg(test)]
 mod test_support;

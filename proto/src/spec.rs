@@ -314,7 +314,18 @@ pub enum ElementOrder {
     Q2,
 }
 
-/// The serial fiber algorithm (Alg. 2) and its options.
+/// Which fiber algorithm a job runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FiberAlgorithm {
+    /// Alg. 2 on one rank: one Laplace solve, one tracing pass over the whole muscle.
+    #[default]
+    Serial,
+    /// Alg. 3: the recursive algorithm on 8^ℓ MPI ranks [seed 1.5].
+    Parallel,
+}
+
+/// The fiber algorithms (Alg. 2 serial, Alg. 3 parallel) and their options.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct FiberSpec {
@@ -338,6 +349,19 @@ pub struct FiberSpec {
     pub element_length: f64,
     /// Apply the original's corner stretch (reference §2.11) to the written fibers.
     pub corner_stretch: bool,
+    /// Serial (Alg. 2) or the parallel recursive algorithm (Alg. 3).
+    pub algorithm: FiberAlgorithm,
+    /// ℓ_max of the parallel algorithm (the original's `maxLevel`): the job needs 8^ℓ ranks.
+    pub level: usize,
+    /// Elements per subdomain in x and y before the 2× refinement (`nElementsXPerSubdomain`,
+    /// settings_generate.py: 4); border points per face nBPX = value + 1, forced odd.
+    pub elements_x: usize,
+    /// Elements per subdomain in z (`nElementsZPerSubdomain`, settings_generate.py: 50).
+    pub elements_z: usize,
+    /// Fix and smooth every subdomain slice mesh (`improveMesh`, default true) [seed 1.5.2].
+    pub improve_mesh: bool,
+    /// Largest number of integration steps per streamline (`maxIterations`, 100 000).
+    pub max_steps: usize,
 }
 
 impl Default for FiberSpec {
@@ -356,6 +380,42 @@ impl Default for FiberSpec {
             element: ElementOrder::Q1,
             element_length: 0.1,
             corner_stretch: false,
+            algorithm: FiberAlgorithm::Serial,
+            level: 1,
+            elements_x: 4,
+            elements_z: 50,
+            improve_mesh: true,
+            max_steps: 100_000,
+        }
+    }
+}
+
+impl FiberSpec {
+    /// MPI ranks the job needs: 1 for the serial algorithm, 8^ℓ for the parallel one.
+    pub fn ranks_needed(&self) -> usize {
+        match self.algorithm {
+            FiberAlgorithm::Serial => 1,
+            FiberAlgorithm::Parallel => 8usize.saturating_pow(self.level.min(20) as u32),
+        }
+    }
+
+    /// Border points per subdomain face, nBPX = elements_x + 1 forced odd (reference §2.2).
+    pub fn border_points_x(&self) -> usize {
+        let n = self.elements_x + 1;
+        2 * (n / 2) + 1
+    }
+
+    /// Fibers per direction in the file with the boundary layer: N for the serial algorithm;
+    /// 2^ℓ·(nFibersX − 1) + 1 with nFibersX = (nBPXNew − 1)·m + nBPXNew, nBPXNew = 2·nBPX − 1
+    /// for the parallel one (reference §2.2, seed Table 1.2: (ℓ, m) = (1, 0) → 17).
+    pub fn fibers_with_boundary(&self) -> usize {
+        match self.algorithm {
+            FiberAlgorithm::Serial => self.fibers,
+            FiberAlgorithm::Parallel => {
+                let new = 2 * self.border_points_x() - 1;
+                let per_subdomain = (new - 1) * self.fine + new;
+                (1usize << self.level.min(20)) * (per_subdomain - 1) + 1
+            }
         }
     }
 }

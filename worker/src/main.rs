@@ -532,6 +532,7 @@ fn run(cli: &Cli) -> Result<()> {
                 element: *element,
                 element_length: *element_length,
                 corner_stretch: *corner_stretch,
+                ..FiberSpec::default()
             });
             let output = job::run_fibers(&spec, Path::new("."), out, &display)?;
             summarize_fibers(cli.quiet, &output);

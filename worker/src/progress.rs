@@ -35,6 +35,16 @@ impl Stage {
 /// Receives progress: `done` of `total` units of `stage`.
 pub trait Progress {
     fn report(&self, stage: Stage, done: usize, total: usize);
+
+    /// Something the user should know that is not an error (repaired streamlines, clamped
+    /// points); the pool relays it as a `warning` event.
+    fn warn(&self, _message: &str) {}
+
+    /// Long stages poll this between units of work and stop with a `Cancelled` error as soon
+    /// as it turns true (a pool whose job was cancelled sets it).
+    fn cancelled(&self) -> bool {
+        false
+    }
 }
 
 /// Discards all progress.

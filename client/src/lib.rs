@@ -1,0 +1,1 @@
+//! myomesh-client: the client library (placeholder until the service lands).

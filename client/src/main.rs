@@ -1,0 +1,2 @@
+//! `myomesh` CLI (placeholder until the service lands).
+fn main() {}

@@ -1,0 +1,1 @@
+//! myomesh-server: the HTTP service (placeholder until the service lands).

@@ -1,0 +1,2 @@
+//! `myomesh-server` binary (placeholder until the service lands).
+fn main() {}
