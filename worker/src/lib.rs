@@ -18,6 +18,7 @@
 
 pub mod geom;
 pub mod progress;
+pub mod comm;
 pub mod linalg;
 pub mod surface;
 pub mod prepare;
