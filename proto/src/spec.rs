@@ -279,6 +279,10 @@ pub enum Integrator {
     /// Classical fourth-order Runge–Kutta (the default).
     #[default]
     Rk4,
+    /// Dormand–Prince 5(4) with error-controlled steps (tolerance 1/1000 of the fiber
+    /// element length, steps up to one element edge, `step` the smallest); also `adaptive`.
+    #[serde(alias = "adaptive")]
+    Rk45,
 }
 
 /// Boundary conditions of the potential-flow problem [seed Eq. 1.9–1.10].

@@ -352,7 +352,8 @@ fn parse_integrator(s: &str) -> Result<Integrator, String> {
     match s {
         "euler" => Ok(Integrator::Euler),
         "rk4" => Ok(Integrator::Rk4),
-        _ => Err(format!("{s:?}: use euler or rk4")),
+        "rk45" | "adaptive" => Ok(Integrator::Rk45),
+        _ => Err(format!("{s:?}: use euler, rk4 or rk45 (adaptive)")),
     }
 }
 

@@ -13,6 +13,8 @@
 //!   global search, counted).
 //! * [`integrate`]: Euler / RK4 on ∇p/|∇p| with step h, end detection at the bottom and top
 //!   planes with the last step clipped onto the plane.
+//! * [`adaptive`]: the Dormand–Prince 5(4) pair with error-controlled steps (at most one
+//!   element edge long) and cubic Hermite dense output.
 //! * [`complete`]: the seed's repair rule — a streamline that leaves the side shortly
 //!   before an end is completed from up to four neighbouring streamlines.
 //! * [`study`]: Euler vs RK4 error on a field with known (helical) streamlines.
@@ -25,11 +27,13 @@
 pub mod field;
 pub mod locate;
 mod integrate;
+pub mod adaptive;
 pub mod complete;
 pub mod study;
 #[cfg(test)]
 mod tests;
 
+pub use adaptive::AdaptiveParams;
 pub use complete::{CompletionParams, complete_from_neighbours};
 pub use field::{
     AnalyticField, FieldError, GradientField, NodalGradientField, Order, SolutionGradient,
@@ -48,6 +52,10 @@ pub enum Integrator {
     Euler,
     /// Classical fourth-order Runge–Kutta on d: local error O(h⁵), global O(h⁴).
     Rk4,
+    /// The Dormand–Prince 5(4) embedded pair with error-controlled steps and dense output
+    /// ([`adaptive`]): `step` is the first and the smallest step, the local error stays
+    /// below [`AdaptiveParams::tolerance`].
+    Rk45,
 }
 
 /// The planes that end streamlines: z = `z_bottom` and z = `z_top`, `z_bottom < z_top`.
@@ -91,6 +99,8 @@ pub struct TraceParams {
     pub clip_iterations: usize,
     /// Clipping stops when |z − plane| ≤ `clip_tol`·h. Default 1e-12.
     pub clip_tol: f64,
+    /// Tolerance, step limits and output spacing of [`Integrator::Rk45`].
+    pub adaptive: AdaptiveParams,
 }
 
 impl Default for TraceParams {
@@ -107,6 +117,7 @@ impl Default for TraceParams {
             threads: 0,
             clip_iterations: 4,
             clip_tol: 1e-12,
+            adaptive: AdaptiveParams::default(),
         }
     }
 }
@@ -167,6 +178,13 @@ pub struct TraceStats {
     pub seed_global_searches: u64,
     /// RK4 steps done as Euler steps because a stage left the mesh.
     pub euler_fallbacks: u64,
+    /// [`Integrator::Rk45`]: steps rejected by the error control or because a stage left
+    /// the mesh (not counted in `steps`).
+    pub rejected_steps: u64,
+    /// [`Integrator::Rk45`]: steps accepted at the smallest step above the tolerance.
+    pub forced_steps: u64,
+    /// [`Integrator::Rk45`]: Euler steps across element faces.
+    pub face_crossings: u64,
     /// Seeds outside the mesh, ascending.
     pub seeds_outside: Vec<usize>,
 }
@@ -185,7 +203,7 @@ pub enum TraceError {
     Field(#[from] FieldError),
     #[error(
         "step {step} is larger than the shortest element edge {min_edge}: tracing would skip \
-         elements (set allow_large_step to do it anyway)"
+         elements; choose fibers.step ≤ {min_edge}"
     )]
     StepTooLarge { step: f64, min_edge: f64 },
     #[error("invalid parameter {name} = {value}: {why}")]
@@ -276,6 +294,9 @@ pub fn trace(
         stats.tolerance_hits += st.search.tolerance_hits;
         stats.global_searches += st.search.global_searches;
         stats.euler_fallbacks += st.euler_fallbacks;
+        stats.rejected_steps += st.rejected_steps;
+        stats.forced_steps += st.forced_steps;
+        stats.face_crossings += st.face_crossings;
     }
     Ok(Streamlines { lines, stats })
 }
@@ -294,6 +315,17 @@ fn validate(p: &TraceParams) -> Result<(), TraceError> {
     }
     if p.clip_tol.is_nan() || p.clip_tol < 0.0 {
         return bad("clip_tol", p.clip_tol, "must be ≥ 0");
+    }
+    let a = &p.adaptive;
+    for (name, value) in [
+        ("adaptive.tolerance", a.tolerance),
+        ("adaptive.output_spacing", a.output_spacing),
+        ("adaptive.max_step", a.max_step.unwrap_or(1.0)),
+        ("adaptive.min_step", a.min_step.unwrap_or(1.0)),
+    ] {
+        if !(value > 0.0 && value.is_finite()) {
+            return bad(name, value, positive);
+        }
     }
     let n = &p.newton;
     for (name, value) in [

@@ -14,6 +14,9 @@ pub(crate) struct TracerStats {
     pub search: SearchStats,
     pub steps: u64,
     pub euler_fallbacks: u64,
+    pub rejected_steps: u64,
+    pub forced_steps: u64,
+    pub face_crossings: u64,
 }
 
 /// Traces streamlines on one thread.
@@ -44,6 +47,9 @@ impl Tracer<'_> {
     /// One branch along `sign`·∇p: the points after the seed and why it ended. Every
     /// point lies in the mesh; the last one of a `ReachedEnd` branch lies on an end plane.
     fn branch(&mut self, seed: &Located, sign: f64) -> (Vec<Point3>, Termination) {
+        if self.params.integrator == Integrator::Rk45 {
+            return self.branch_adaptive(seed, sign);
+        }
         let mut cur = *seed;
         let mut pts = Vec::new();
         for _ in 0..self.params.max_steps {
@@ -87,7 +93,7 @@ impl Tracer<'_> {
 
     /// The unit direction d = sign·∇p/|∇p| at a located point; `Stagnation` if
     /// |∇p| < `stagnation_threshold`, `InvalidGradient` if ∇p is not finite.
-    fn direction(&self, at: &Located, sign: f64) -> Result<Vector3, Termination> {
+    pub(super) fn direction(&self, at: &Located, sign: f64) -> Result<Vector3, Termination> {
         let g = self.field.gradient(at.cell, at.xi);
         if !g.iter().all(|c| c.is_finite()) {
             return Err(Termination::InvalidGradient);
@@ -112,7 +118,7 @@ impl Tracer<'_> {
         sign: f64,
     ) -> Result<Point3, Termination> {
         let euler = cur.x + k1 * h;
-        if self.params.integrator == Integrator::Euler || h == 0.0 {
+        if self.params.integrator != Integrator::Rk4 || h == 0.0 {
             return Ok(euler);
         }
         let mut ks = [k1; 4];
@@ -133,7 +139,7 @@ impl Tracer<'_> {
     }
 
     /// The end plane the segment a → b reaches or passes in its direction of travel.
-    fn crossed_plane(&self, a: Point3, b: Point3) -> Option<f64> {
+    pub(super) fn crossed_plane(&self, a: Point3, b: Point3) -> Option<f64> {
         let (zb, zt) = self.planes;
         if b.z >= zt && b.z > a.z {
             Some(zt)

@@ -72,6 +72,8 @@ pub(crate) struct Geometry<'m> {
     size: Vec<f64>,
     /// Shortest element edge (corner to corner along the element's node line).
     pub min_edge: f64,
+    /// Shortest edge of each element (index as `boxes`), the adaptive integrator's step cap.
+    cell_edge: Vec<f64>,
     bounds: (Point3, Point3),
 }
 
@@ -115,13 +117,20 @@ impl<'m> Geometry<'m> {
         }
         let pad = Vector3::repeat(size.iter().fold(0.0, |a: f64, &b| a.max(b)) * box_margin(order));
         let bounds = (bounds.0 - pad, bounds.1 + pad);
-        Ok(Geometry { mesh, order, dims, boxes, size, min_edge: min_edge(mesh, m - 1), bounds })
+        let cell_edge = cell_min_edges(mesh, dims, m - 1);
+        let min_edge = min_edge(mesh, m - 1);
+        Ok(Geometry { mesh, order, dims, boxes, size, min_edge, cell_edge, bounds })
     }
 
     /// Lowest and highest node z: the default end planes.
     pub fn z_range(&self) -> (f64, f64) {
         let z = self.mesh.nodes.iter().map(|p| p.z);
         (z.clone().fold(f64::INFINITY, f64::min), z.fold(f64::NEG_INFINITY, f64::max))
+    }
+
+    /// The shortest edge of element `cell` (corner to corner along its node lines).
+    pub fn cell_min_edge(&self, cell: [usize; 3]) -> f64 {
+        self.cell_edge.get(self.flat(cell)).copied().unwrap_or(self.min_edge)
     }
 
     fn flat(&self, c: [usize; 3]) -> usize {
@@ -221,6 +230,21 @@ impl<'m> Geometry<'m> {
         self.global(p, np)
     }
 
+    /// `p` in the element of `hint` by extrapolating its map: Newton's ξ, unclamped, if it
+    /// converged within `reach` of the element (ξ ∈ [−reach, 1 + reach]³). For Runge–Kutta
+    /// stages just beyond an end plane, where the field continues smoothly.
+    pub fn extrapolate(
+        &self,
+        p: Point3,
+        hint: ([usize; 3], [f64; 3]),
+        reach: f64,
+        np: &NewtonParams,
+    ) -> Option<Located> {
+        let (xi, conv) = self.newton(hint.0, p, hint.1, np);
+        let near = xi.iter().all(|&v| v >= -reach && v <= 1.0 + reach);
+        (conv && near).then_some(Located { x: p, cell: hint.0, xi })
+    }
+
     /// Whether the ξ overshoot from `cell` points through a boundary face of the element
     /// grid, i.e. towards a neighbour that does not exist. Then a point found in none of the
     /// 27 elements has left the mesh through its surface — with a step no longer than the
@@ -315,6 +339,39 @@ fn box_margin(order: Order) -> f64 {
 
 fn box_centre(lo: Point3, hi: Point3) -> Point3 {
     Point3::from((lo.coords + hi.coords) * 0.5)
+}
+
+/// The shortest of the 12 edges of every element, in element order (x fastest); an edge of
+/// a Q2 element is the polyline through its 3 nodes.
+fn cell_min_edges(mesh: &HexMesh, dims: [usize; 3], span: usize) -> Vec<f64> {
+    let mut out = Vec::with_capacity(dims.iter().product());
+    for k in 0..dims[2] {
+        for j in 0..dims[1] {
+            for i in 0..dims[0] {
+                let base = [i * span, j * span, k * span];
+                let mut best = f64::INFINITY;
+                for axis in 0..3 {
+                    let (a, b) = ((axis + 1) % 3, (axis + 2) % 3);
+                    for corner in 0..4 {
+                        let mut c = base;
+                        c[a] += (corner % 2) * span;
+                        c[b] += (corner / 2) * span;
+                        let mut len = 0.0;
+                        let mut prev = mesh.node(c[0], c[1], c[2]);
+                        for _ in 0..span {
+                            c[axis] += 1;
+                            let q = mesh.node(c[0], c[1], c[2]);
+                            len += (q - prev).norm();
+                            prev = q;
+                        }
+                        best = best.min(len);
+                    }
+                }
+                out.push(best);
+            }
+        }
+    }
+    out
 }
 
 /// Shortest element edge: along every node line of the mesh, the length of each run of

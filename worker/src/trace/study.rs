@@ -25,16 +25,25 @@ fn stack(g: &[Point2], zs: &[f64]) -> Vec<Point3> {
 /// Distance at the top plane z = 4 between the traced streamline through (0.5, 0, 2) and
 /// the exact helix point (0.5 cos(2/c), 0.5 sin(2/c), 4); NaN if tracing failed.
 pub fn helix_error(integrator: Integrator, step: f64) -> f64 {
+    helix_error_with(&TraceParams { integrator, step, threads: 1, ..TraceParams::default() })
+}
+
+/// [`helix_error`] with any tracer parameters.
+pub fn helix_error_with(params: &TraceParams) -> f64 {
+    helix_error_and_steps(params).0
+}
+
+/// [`helix_error_with`] and the number of accepted integration steps.
+pub fn helix_error_and_steps(params: &TraceParams) -> (f64, u64) {
     let mesh = helix_box();
     let field = AnalyticField::new(&mesh, |x: Point3| Vector3::new(-x.y, x.x, HELIX_C));
-    let params = TraceParams { integrator, step, threads: 1, ..TraceParams::default() };
     let seed = Point3::new(0.5, 0.0, 2.0);
-    let Ok(r) = trace(&field, &[seed], &params) else {
-        return f64::NAN;
+    let Ok(r) = trace(&field, &[seed], params) else {
+        return (f64::NAN, 0);
     };
     let top = r.lines[0].points.last().copied().unwrap_or(seed);
     let angle = (4.0 - seed.z) / HELIX_C;
-    (top - Point3::new(0.5 * angle.cos(), 0.5 * angle.sin(), 4.0)).norm()
+    ((top - Point3::new(0.5 * angle.cos(), 0.5 * angle.sin(), 4.0)).norm(), r.stats.steps)
 }
 
 /// (h, Euler error, RK4 error) at the top plane for h = 0.1, 0.05, 0.02, 0.01 (mesh units;

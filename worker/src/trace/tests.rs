@@ -398,3 +398,113 @@ fn speed_on_a_20x20x40_mesh() {
         }
     }
 }
+
+/// The Dormand–Prince pair at fixed steps (smallest = largest step): the helix error at the
+/// top plane falls with order ≥ 4 (fifth-order steps; the plane crossing on the cubic
+/// Hermite dense output is fourth order).
+#[test]
+fn rk45_fixed_steps_converge_with_high_order() {
+    let fixed = |h: f64| {
+        let a = AdaptiveParams {
+            tolerance: 1.0,
+            max_step: Some(h),
+            min_step: Some(h),
+            element_faces: false,
+            ..AdaptiveParams::default()
+        };
+        study::helix_error_with(&TraceParams {
+            integrator: Integrator::Rk45,
+            step: h,
+            adaptive: a,
+            threads: 1,
+            ..TraceParams::default()
+        })
+    };
+    let errs: Vec<(f64, f64)> = [0.1, 0.05, 0.025].iter().map(|&h| (h, fixed(h))).collect();
+    for (h, e) in &errs {
+        eprintln!("rk45 fixed h = {h}: {e:.3e}");
+    }
+    let order = (errs[0].1 / errs[2].1).log2() / 2.0;
+    eprintln!("observed order {order:.2}");
+    assert!(order > 3.8, "order {order}");
+    assert!(errs[0].1 < 1e-6, "{errs:?}");
+}
+
+/// Error control: the helix error at the top follows the tolerance, and a looser tolerance
+/// takes fewer steps.
+#[test]
+fn rk45_error_follows_the_tolerance() {
+    let mut rows = Vec::new();
+    for tol in [1e-6, 1e-8, 1e-10] {
+        let p = TraceParams {
+            integrator: Integrator::Rk45,
+            adaptive: AdaptiveParams { tolerance: tol, ..AdaptiveParams::default() },
+            threads: 1,
+            ..TraceParams::default()
+        };
+        let (err, steps) = study::helix_error_and_steps(&p);
+        eprintln!("tol {tol:.0e}: error {err:.3e} in {steps} steps");
+        assert!(err < 10.0 * tol, "tol {tol}: error {err}");
+        rows.push(steps);
+    }
+    assert!(rows[0] <= rows[1] && rows[1] < rows[2], "{rows:?}");
+    // The largest step is the element edge: 2.83 units of arc need ≥ 14 steps of 0.2.
+    assert!(rows[0] >= 14, "{rows:?}");
+}
+
+/// On a distorted mesh with a Q1 solution gradient (kinks at every face) the adaptive
+/// streamlines stay within a small fraction of a step width of RK4's at h = 0.01, with far
+/// fewer field evaluations.
+#[test]
+fn rk45_agrees_with_rk4_across_element_faces() {
+    let m = distort(&box_mesh([10, 10, 20], [1.0, 1.0, 2.0]), 0.2);
+    let p = values(&m, |x| x.z + 0.05 * (3.0 * x.x).sin() * (2.0 * x.y).cos());
+    let field = SolutionGradient::new(&m, Order::Q1, p).unwrap();
+    let seeds = seed_grid(5, 0.2, 0.8, 1.0);
+    let rk4 = trace(&field, &seeds, &params(Integrator::Rk4, 0.01)).unwrap();
+    let a = AdaptiveParams { tolerance: 1e-7, output_spacing: 0.01, ..AdaptiveParams::default() };
+    let rk45 =
+        trace(&field, &seeds, &TraceParams { adaptive: a, ..params(Integrator::Rk45, 0.01) })
+            .unwrap();
+    let mut worst: f64 = 0.0;
+    for (l4, l5) in rk4.lines.iter().zip(&rk45.lines) {
+        assert!(l5.points.windows(2).all(|w| w[1].z > w[0].z), "z rises monotonically");
+        if !(l4.is_complete() && l5.is_complete()) {
+            continue;
+        }
+        for q in &l4.points {
+            // The adaptive line at the height of q, by linear interpolation.
+            let s = l5.points.partition_point(|p| p.z < q.z).clamp(1, l5.points.len() - 1);
+            let (a, b) = (l5.points[s - 1], l5.points[s]);
+            let t = ((q.z - a.z) / (b.z - a.z)).clamp(0.0, 1.0);
+            worst = worst.max((a + (b - a) * t - q).norm());
+        }
+    }
+    eprintln!(
+        "rk45 vs rk4: {} vs {} steps, max deviation {worst:.2e}",
+        rk45.stats.steps, rk4.stats.steps
+    );
+    // Both against RK4 at h = 0.0005 (the reference): the kinks at the faces cost RK4 at
+    // h = 0.01 about as much accuracy as the error control.
+    let fine = trace(&field, &seeds, &params(Integrator::Rk4, 0.0005)).unwrap();
+    let dev = |l: &Streamlines| {
+        let mut w: f64 = 0.0;
+        for (lf, l5) in fine.lines.iter().zip(&l.lines) {
+            if !(lf.is_complete() && l5.is_complete()) {
+                continue;
+            }
+            for q in lf.points.iter().step_by(50) {
+                let s = l5.points.partition_point(|p| p.z < q.z).clamp(1, l5.points.len() - 1);
+                let (a, b) = (l5.points[s - 1], l5.points[s]);
+                let t = ((q.z - a.z) / (b.z - a.z)).clamp(0.0, 1.0);
+                w = w.max((a + (b - a) * t - q).norm());
+            }
+        }
+        w
+    };
+    let (e4, e45) = (dev(&rk4), dev(&rk45));
+    eprintln!("against RK4 h = 0.0005: rk4 {e4:.2e}, rk45 {e45:.2e}");
+    assert!(e45 < 1e-4 && e45 < 2.0 * e4, "rk45 {e45:.2e}, rk4 {e4:.2e}");
+    let steps = (rk45.stats.steps + rk45.stats.rejected_steps, rk4.stats.steps);
+    assert!(steps.0 * 5 < steps.1, "{steps:?}");
+}
