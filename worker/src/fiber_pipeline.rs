@@ -277,7 +277,9 @@ fn key_fibers(
         integrator: match spec.integrator {
             Integrator::Euler => trace::Integrator::Euler,
             Integrator::Rk4 => trace::Integrator::Rk4,
+            Integrator::Rk45 => trace::Integrator::Rk45,
         },
+        adaptive: trace::AdaptiveParams::for_element_length(spec.element_length),
         step: spec.step,
         planes: Some(EndPlanes { z_bottom: zb, z_top: zt }),
         seed_grid: Some((inner, inner)),
