@@ -40,6 +40,7 @@ pub mod output;
 pub mod pipeline;
 pub mod fiber_pipeline;
 pub mod job;
+pub mod pool;
 pub mod synth;
 pub mod study;
 pub mod bench;

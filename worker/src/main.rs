@@ -46,6 +46,8 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Serve a myomesh server's jobs with this MPI world (rank 0 talks to the server).
+    Pool(myomesh_worker::pool::PoolArgs),
     /// Serial structured 3D mesh of a muscle (Alg. 1): writes mesh.vts, mesh.bin, quality.json.
     Mesh3d {
         #[command(flatten)]
@@ -498,6 +500,7 @@ fn run(cli: &Cli) -> Result<()> {
                 summarize(cli.quiet, &output);
             }
         }
+        Command::Pool(args) => myomesh_worker::pool::run(args)?,
         Command::Mesh3d { mesh, triangulation, domain, improve, out } => {
             let spec = mesh.spec(*triangulation, *domain, *improve);
             let output = job::run(&spec, Path::new("."), out, &display)?;
