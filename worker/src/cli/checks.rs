@@ -1,0 +1,297 @@
+//! What every command checks before it starts: its output path, and whether the job fits
+//! (through [`myomesh_worker::guard`]); and what a failed command leaves behind: nothing it
+//! wrote ([`Snapshot`]).
+
+use super::exit;
+use anyhow::Result;
+use myomesh_proto::estimate::{self, Estimate};
+use myomesh_proto::spec::JobSpec;
+use myomesh_worker::guard::{self, Knob};
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::SystemTime;
+
+/// Commands whose `--out` is a directory (the others write one file, and its `.json`).
+pub const DIR_OUTPUT: [&str; 8] =
+    ["run", "mesh3d", "fibers", "study", "phantom", "layers", "fiber-study", "demo"];
+
+fn file_output(command: &str) -> bool {
+    !DIR_OUTPUT.contains(&command)
+}
+
+/// Checks `--out` of `command` before any work: a directory command refuses an existing
+/// file, a file command refuses an existing directory and gets its parent folder created.
+pub fn out_path(command: &str, out: &Path) -> Result<()> {
+    if file_output(command) {
+        if out.is_dir() {
+            return Err(exit::input(format!(
+                "--out {} is an existing directory; name the output file (e.g. {}/out.stl)",
+                out.display(),
+                out.display()
+            )));
+        }
+        if let Some(parent) = out.parent().filter(|p| !p.as_os_str().is_empty()) {
+            std::fs::create_dir_all(parent).map_err(|e| {
+                exit::output(format!("cannot create the folder {}: {e}", parent.display()))
+            })?;
+        }
+    } else if out.exists() && !out.is_dir() {
+        return Err(exit::input(format!(
+            "--out {} is an existing file; name a directory (it is created if missing)",
+            out.display()
+        )));
+    }
+    Ok(())
+}
+
+/// Validates `spec` and refuses it if its estimate does not fit the machine; `base` resolves
+/// the surface path (its size enters the estimate). Speaks field paths; the binary's
+/// renderer turns them into the command's flags.
+pub fn job(spec: &JobSpec, base: &Path, out: Option<&Path>) -> Result<Estimate> {
+    spec.validate()?;
+    let triangles = surface_triangles(&base.join(&spec.surface));
+    let est = |s: &JobSpec| estimate::with_surface(s, triangles);
+    let odd = |v: usize| v % 2 == 1;
+    let any = |_: usize| true;
+    let mut knobs: Vec<Knob<'_, JobSpec>> = Vec::new();
+    let with_fibers = |s: &JobSpec, v: usize| {
+        let mut s = s.clone();
+        if let Some(f) = s.fibers.as_mut() {
+            f.fibers = v;
+            f.fine = 0;
+        }
+        s
+    };
+    let with_refinement = |s: &JobSpec, v: usize| {
+        let mut s = s.clone();
+        if let Some(f) = s.fibers.as_mut() {
+            f.refinement = v;
+        }
+        s
+    };
+    if let Some(f) = &spec.fibers {
+        knobs.push(Knob {
+            name: "fibers.fibers",
+            value: f.fibers,
+            min: 3,
+            valid: &odd,
+            with: &with_fibers,
+        });
+        knobs.push(Knob {
+            name: "fibers.refinement",
+            value: f.refinement,
+            min: 1,
+            valid: &any,
+            with: &with_refinement,
+        });
+    }
+    let with_slices = |s: &JobSpec, v: usize| {
+        let mut s = s.clone();
+        s.mesh.slices = v;
+        s
+    };
+    let with_grid = |s: &JobSpec, v: usize| {
+        let mut s = s.clone();
+        s.mesh.grid = v;
+        s
+    };
+    let with_points = |s: &JobSpec, v: usize| {
+        let mut s = s.clone();
+        s.mesh.points_per_ring = v;
+        s
+    };
+    let m = &spec.mesh;
+    knobs.push(Knob {
+        name: "mesh.slices",
+        value: m.slices,
+        min: 2,
+        valid: &any,
+        with: &with_slices,
+    });
+    knobs.push(Knob { name: "mesh.grid", value: m.grid, min: 3, valid: &any, with: &with_grid });
+    let min_points = 8.max(4 * (m.grid.saturating_sub(1)));
+    knobs.push(Knob {
+        name: "mesh.points_per_ring",
+        value: m.points_per_ring,
+        min: min_points.min(m.points_per_ring),
+        valid: &any,
+        with: &with_points,
+    });
+    let e = guard::check("the job", spec, &est, &knobs, out)?;
+    if e.seconds > LONG_JOB_SECONDS && !QUIET.load(Ordering::Relaxed) {
+        eprintln!(
+            "note: this job is estimated to take about {:.0} s and {} of memory (set {} to \
+             refuse jobs longer than that)",
+            e.seconds,
+            guard::human(e.memory_bytes),
+            guard::MAX_SECONDS_VAR
+        );
+    }
+    Ok(e)
+}
+
+/// Jobs estimated to take longer than this get a note before they start, seconds.
+const LONG_JOB_SECONDS: f64 = 30.0;
+
+/// `--quiet`: no notes.
+pub static QUIET: AtomicBool = AtomicBool::new(false);
+
+/// Refuses `synth` sizes that would not fit.
+pub fn synth(around: usize, along: usize, out: &Path) -> Result<()> {
+    if around < 8 || along < 3 {
+        return Err(exit::input(format!(
+            "--around {around} --along {along}: at least 8 points around and 3 rings along"
+        )));
+    }
+    let est = |&(a, l): &(usize, usize)| estimate::synth(a, l);
+    let any = |_: usize| true;
+    let knobs = [
+        Knob {
+            name: "--around",
+            value: around,
+            min: 8,
+            valid: &any,
+            with: &|s: &(usize, usize), v| (v, s.1),
+        },
+        Knob {
+            name: "--along",
+            value: along,
+            min: 3,
+            valid: &any,
+            with: &|s: &(usize, usize), v| (s.0, v),
+        },
+    ];
+    guard::check("the surface", &(around, along), &est, &knobs, Some(out))?;
+    Ok(())
+}
+
+/// Refuses surface preparation of an STL too large for the machine.
+pub fn surface(input: &Path, out: &Path) -> Result<()> {
+    let t = surface_triangles(input) as u64;
+    let est = |t: &u64| estimate::surface(*t);
+    guard::check("preparing this surface", &t, &est, &[], Some(out))?;
+    Ok(())
+}
+
+/// An upper bound of an STL file's triangles from its size (a binary record is 50 bytes; an
+/// ASCII facet is longer); 0 if the file cannot be read (the reader reports that).
+pub fn surface_triangles(path: &Path) -> usize {
+    std::fs::metadata(path).map_or(0, |m| (m.len() / 50) as usize)
+}
+
+/// What the output path held before a command, so that a failed command removes exactly
+/// what it wrote (new files, and files it overwrote — their old content is gone already).
+#[derive(Debug)]
+pub struct Snapshot {
+    out: PathBuf,
+    /// The output was a directory (or will be one); its entries with their modification times.
+    entries: Option<HashMap<PathBuf, Option<SystemTime>>>,
+    existed: bool,
+    /// Folders the command may create above `out` that did not exist.
+    missing_parents: Vec<PathBuf>,
+}
+
+fn modified(p: &Path) -> Option<SystemTime> {
+    std::fs::metadata(p).and_then(|m| m.modified()).ok()
+}
+
+fn list(dir: &Path) -> HashMap<PathBuf, Option<SystemTime>> {
+    let mut map = HashMap::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        let Ok(rd) = std::fs::read_dir(&d) else { continue };
+        for entry in rd.flatten() {
+            let p = entry.path();
+            if p.is_dir() {
+                stack.push(p.clone());
+            }
+            map.insert(p.clone(), modified(&p));
+        }
+    }
+    map
+}
+
+impl Snapshot {
+    /// Records `out` of `command` before it runs.
+    pub fn take(command: &str, out: &Path) -> Snapshot {
+        let file = file_output(command);
+        let mut missing_parents = Vec::new();
+        let mut p = if file { out.parent() } else { Some(out) };
+        while let Some(d) = p.filter(|d| !d.as_os_str().is_empty() && !d.exists()) {
+            missing_parents.push(d.to_path_buf());
+            p = d.parent();
+        }
+        let entries = if file {
+            let mut map = HashMap::new();
+            for f in [out.to_path_buf(), json_beside(out)] {
+                map.insert(f.clone(), modified(&f));
+            }
+            Some(map)
+        } else {
+            Some(list(out))
+        };
+        Snapshot { out: out.to_path_buf(), entries, existed: out.exists(), missing_parents }
+    }
+
+    /// Removes what the failed command wrote; returns the paths removed.
+    pub fn clean_up(&self, command: &str) -> Vec<PathBuf> {
+        let mut removed = Vec::new();
+        // Never sweep the working directory or one of its ancestors (`--out .`): other
+        // programs write there too.
+        let cwd = std::env::current_dir().and_then(|d| d.canonicalize()).ok();
+        if let (Some(cwd), Ok(out)) = (&cwd, self.out.canonicalize()) {
+            if out.is_dir() && cwd.starts_with(&out) {
+                return removed;
+            }
+        }
+        let before = self.entries.clone().unwrap_or_default();
+        let now = if file_output(command) {
+            [self.out.clone(), json_beside(&self.out)]
+                .into_iter()
+                .filter(|f| f.exists())
+                .map(|f| {
+                    let m = modified(&f);
+                    (f, m)
+                })
+                .collect()
+        } else {
+            list(&self.out)
+        };
+        let mut paths: Vec<_> = now.into_iter().collect();
+        // Files first, deepest paths first, so that emptied folders can go too.
+        paths.sort_by_key(|(p, _)| std::cmp::Reverse(p.components().count()));
+        for (p, m) in paths {
+            // Folders that were there stay (emptied or not); files go if new or rewritten.
+            let fresh = match before.get(&p) {
+                None => true,
+                Some(old) => !p.is_dir() && (old.is_none() || *old != m),
+            };
+            if !fresh {
+                continue;
+            }
+            let ok = if p.is_dir() {
+                std::fs::remove_dir(&p).is_ok()
+            } else {
+                std::fs::remove_file(&p).is_ok()
+            };
+            if ok {
+                removed.push(p);
+            }
+        }
+        if !self.existed && self.out.is_dir() && std::fs::remove_dir(&self.out).is_ok() {
+            removed.push(self.out.clone());
+        }
+        for d in &self.missing_parents {
+            let _ = std::fs::remove_dir(d);
+        }
+        removed
+    }
+}
+
+fn json_beside(out: &Path) -> PathBuf {
+    out.with_file_name(format!(
+        "{}.json",
+        out.file_name().map_or("out".into(), |n| n.to_string_lossy())
+    ))
+}

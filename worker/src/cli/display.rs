@@ -1,0 +1,108 @@
+//! Progress on stderr: a rewritten line on a terminal, one line per stage otherwise — and a
+//! heartbeat, so that no stage is silent for more than a second: while a stage runs without
+//! reporting (a large Laplace solve, tracing, a big slice), a ticker thread prints the stage,
+//! its last count and the elapsed time once a second.
+
+use myomesh_worker::progress::{Progress, Stage};
+use std::io::{IsTerminal, Write};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// How often the heartbeat looks, and the silence after which it speaks.
+const HEARTBEAT: Duration = Duration::from_secs(1);
+
+#[derive(Debug)]
+struct State {
+    /// The stage last reported, its count, and when.
+    stage: Option<(Stage, usize, usize)>,
+    last: Instant,
+    /// The stage whose completion line was printed (non-terminal output).
+    finished: Option<Stage>,
+}
+
+/// The binary's [`Progress`].
+#[derive(Debug)]
+pub struct Display {
+    quiet: bool,
+    tty: bool,
+    start: Instant,
+    state: Arc<Mutex<State>>,
+    stop: Arc<AtomicBool>,
+    ticker: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Display {
+    pub fn new(quiet: bool) -> Display {
+        let start = Instant::now();
+        let state = Arc::new(Mutex::new(State { stage: None, last: start, finished: None }));
+        let stop = Arc::new(AtomicBool::new(false));
+        let tty = std::io::stderr().is_terminal();
+        let ticker = (!quiet).then(|| {
+            let (state, stop) = (state.clone(), stop.clone());
+            std::thread::spawn(move || heartbeat(&state, &stop, start, tty))
+        });
+        Display { quiet, tty, start, state, stop, ticker }
+    }
+}
+
+fn heartbeat(state: &Mutex<State>, stop: &AtomicBool, start: Instant, tty: bool) {
+    // Sleep in short steps so that the binary exits promptly when the command ends.
+    let step = Duration::from_millis(50);
+    while !stop.load(Ordering::Relaxed) {
+        std::thread::sleep(step);
+        let Ok(mut s) = state.lock() else { return };
+        let Some((stage, done, total)) = s.stage else { continue };
+        if s.last.elapsed() < HEARTBEAT {
+            continue;
+        }
+        let t = start.elapsed().as_secs_f64();
+        // A finished stage: the next one has not reported yet.
+        let what = if done >= total {
+            format!("working… (after {} {done}/{total})", stage.name())
+        } else {
+            format!("{:>8} working… {done}/{total}", stage.name())
+        };
+        let mut err = std::io::stderr().lock();
+        let _ = if tty {
+            write!(err, "\r{what}  {t:6.1} s")
+        } else {
+            writeln!(err, "{what} at {t:.1} s")
+        };
+        s.last = Instant::now();
+    }
+}
+
+impl Drop for Display {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.ticker.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Progress for Display {
+    fn report(&self, stage: Stage, done: usize, total: usize) {
+        if self.quiet {
+            return;
+        }
+        let Ok(mut s) = self.state.lock() else { return };
+        s.stage = Some((stage, done, total));
+        s.last = Instant::now();
+        let t = self.start.elapsed().as_secs_f64();
+        let mut err = std::io::stderr().lock();
+        if self.tty {
+            let width = 30;
+            let filled = (done * width).checked_div(total).unwrap_or(width);
+            let bar: String = (0..width).map(|k| if k < filled { '#' } else { '.' }).collect();
+            let _ = write!(err, "\r{:>8} [{bar}] {done}/{total}  {t:6.2} s", stage.name());
+            if done == total {
+                let _ = writeln!(err);
+            }
+        } else if done == total && s.finished != Some(stage) {
+            let _ = writeln!(err, "{:>8} done ({done}) at {t:.3} s", stage.name());
+            s.finished = Some(stage);
+        }
+    }
+}
