@@ -225,8 +225,13 @@ pub struct MeshSpec {
     pub triangulation: Triangulation,
     /// Parameter domain and quadrangulation scheme.
     pub domain: Domain,
-    /// Untangle and smooth every slice's grid [seed 1.5.2].
+    /// Untangle and smooth every slice's grid [seed 1.5.2] with the optimisation-based
+    /// untangler and the constrained quality pass (never worse than without).
     pub improve: bool,
+    /// Untangle invalid and nearly flat quads of every slice (only they and their
+    /// neighbourhood move; boundary nodes may slide along the ring). `false` keeps the seed's
+    /// untouched pull-back of the parameter grid, for comparisons with the original.
+    pub untangle: bool,
     /// x coordinate of the plane that fixes the first ring's start point [seed 1.4.1]; `None`
     /// uses the first ring's centroid.
     pub start_x: Option<f64>,
@@ -246,6 +251,7 @@ impl Default for MeshSpec {
             triangulation: Triangulation::Fan,
             domain: Domain::Circle2,
             improve: false,
+            untangle: true,
             start_x: None,
             multiple_loops: MultipleLoops::Error,
             seed: 0,

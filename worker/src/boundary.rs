@@ -56,7 +56,7 @@ pub const START_CANDIDATES: usize = 200;
 pub enum BoundaryError {
     #[error(
         "slice {index} at z = {z}: the start plane x = {x} does not cut the ring \
-         (x ∈ [{min}, {max}]); choose start_x inside that range"
+         (x ∈ [{min}, {max}]); choose mesh.start_x inside that range"
     )]
     StartPlaneMisses { index: usize, z: f64, x: f64, min: f64, max: f64 },
     #[error("need at least 3 boundary points per ring, got {0}")]
@@ -90,7 +90,114 @@ pub fn sample(rings: &[Ring], params: &BoundaryParams) -> Result<Vec<BoundaryRin
         None if params.grid_corners.is_empty() => centroid_x,
         None => best_start_x(rings, m, &params.grid_corners, centroid_x),
     };
-    sample_from(rings, m, first_start(first, Some(x))?)
+    let start = first_start(first, Some(x))?;
+    if params.grid_corners.is_empty() {
+        return sample_from(rings, m, start);
+    }
+    Ok(sample_with_drift(rings, m, start, &params.grid_corners))
+}
+
+/// Per-slice corner choice: the largest drift of the start point from the seed's
+/// continuation point, in boundary-point spacings.
+pub const MAX_DRIFT: f64 = 5.0;
+/// Largest change of the drift from one slice to the next, in spacings (continuity).
+pub const DRIFT_STEP: f64 = 0.25;
+/// Drift candidates per slice on each side of the previous drift.
+const DRIFT_CANDIDATES: usize = 10;
+/// Corner turn (sine of the turning angle) that is good enough: sin 15°.
+pub const CORNER_TURN_TARGET: f64 = 0.258_819_045_102_520_76;
+
+/// Like [`sample_from`], but every ring's points start a drift d_k (in spacings L/m) past the
+/// seed's continuation point, chosen per slice so that the grid-corner points turn convexly
+/// (issue 9: one start plane for all slices left some slices with a reflex grid corner, whose
+/// quad no interior move can fix). d_k stays within [`DRIFT_STEP`] of d_{k−1} (the corners
+/// move continuously from slice to slice) and within ±[`MAX_DRIFT`]; among the candidates the
+/// one with the largest min(corner turn, [`CORNER_TURN_TARGET`]) wins, ties going to the
+/// smallest change and then the smallest drift, so slices whose corners already turn well
+/// keep the seed's points.
+fn sample_with_drift(
+    rings: &[Ring],
+    m: usize,
+    start: OnRing,
+    corners: &[usize],
+) -> Vec<BoundaryRing> {
+    let mut out: Vec<BoundaryRing> = Vec::with_capacity(rings.len());
+    let mut anchor_prev: Option<Point2> = None;
+    let mut drift = 0.0f64;
+    for ring in rings {
+        let anchor = match anchor_prev {
+            None => start,
+            Some(p) => closest_point(&ring.points, p),
+        };
+        anchor_prev = Some(point_on(&ring.points, anchor));
+        let h = crate::geom::perimeter(&ring.points) / m as f64;
+        let mut best: Option<(f64, f64, f64, Vec<Point2>)> = None; // (score, change, drift, pts)
+        for c in 0..=2 * DRIFT_CANDIDATES {
+            let step = DRIFT_STEP * (c as f64 - DRIFT_CANDIDATES as f64) / DRIFT_CANDIDATES as f64;
+            let d = (drift + step).clamp(-MAX_DRIFT, MAX_DRIFT);
+            let pts = equidistant(&ring.points, advance(&ring.points, anchor, d * h), m);
+            let score = corner_turn(&pts, corners).min(CORNER_TURN_TARGET);
+            let change = (d - drift).abs();
+            let better = match &best {
+                None => true,
+                Some((bs, bc, bd, _)) => {
+                    score > bs + 1e-12
+                        || (score >= bs - 1e-12
+                            && (change < bc - 1e-12
+                                || (change <= bc + 1e-12 && d.abs() < bd.abs())))
+                }
+            };
+            if better {
+                best = Some((score, change, d, pts));
+            }
+        }
+        if best.as_ref().is_some_and(|b| b.0 < 0.5 * CORNER_TURN_TARGET) {
+            // Still a poor corner: search the whole drift window, continuity yields.
+            let steps = (MAX_DRIFT / DRIFT_STEP * 2.0).ceil() as i64;
+            for c in -steps..=steps {
+                let d = c as f64 * MAX_DRIFT / steps as f64;
+                let pts = equidistant(&ring.points, advance(&ring.points, anchor, d * h), m);
+                let score = corner_turn(&pts, corners).min(CORNER_TURN_TARGET);
+                let change = (d - drift).abs();
+                if best.as_ref().is_some_and(|b| {
+                    score > b.0 + 1e-12 || (score >= b.0 - 1e-12 && change < b.1 - 1e-12)
+                }) {
+                    best = Some((score, change, d, pts));
+                }
+            }
+        }
+        let (_, _, d, points) = best.expect("at least one drift candidate");
+        drift = d;
+        out.push(BoundaryRing { index: ring.index, z: ring.z, points });
+    }
+    out
+}
+
+/// The point at a position on a closed polygon.
+fn point_on(pts: &[Point2], at: OnRing) -> Point2 {
+    let n = pts.len();
+    pts[at.edge] + (pts[(at.edge + 1) % n] - pts[at.edge]) * at.s
+}
+
+/// The position `dist` (may be negative) further counter-clockwise along the closed polygon.
+fn advance(pts: &[Point2], at: OnRing, dist: f64) -> OnRing {
+    let n = pts.len();
+    let len = |e: usize| (pts[(e + 1) % n] - pts[e]).norm();
+    let total: f64 = (0..n).map(len).sum();
+    if !(total > 0.0) {
+        return at;
+    }
+    let mut left = dist.rem_euclid(total) + at.s * len(at.edge);
+    let mut e = at.edge;
+    for _ in 0..=n {
+        let l = len(e);
+        if left <= l {
+            return OnRing { edge: e, s: if l > 0.0 { left / l } else { 0.0 } };
+        }
+        left -= l;
+        e = (e + 1) % n;
+    }
+    at
 }
 
 fn sample_from(

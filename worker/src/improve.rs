@@ -1,23 +1,44 @@
-//! Stage `improve` [seed 1.5.2]: untangle a slice's quadrilateral grid, then smooth it.
+//! Stage `improve` [seed 1.5.2]: make a slice's quadrilateral grid valid, then better.
 //!
 //! The grid is n × n nodes, node (i, j) at index j·n + i; quad (i, j) has the corners
-//! (i, j), (i+1, j), (i+1, j+1), (i, j+1), counter-clockwise when valid. Nodes on the
-//! grid's index boundary (i or j ∈ {0, n−1}) never move.
+//! (i, j), (i+1, j), (i+1, j+1), (i, j+1), counter-clockwise when valid. Valid means every
+//! corner strictly convex: stacked between horizontal slices, a hexahedron's corner scaled
+//! Jacobian is the quad's corner sine times Δz/|d_k|, so a hex inverts exactly where a quad
+//! has a reflex or straight corner ([`measure`]).
 //!
-//! *Untangling.* The seed scores a quad by its four corner triangles (Fig. 1.20): each
-//! counter-clockwise triangle scores 1, and a quad is valid for the seed at a score ≥ 3.
-//! We require score 4 (every corner strictly convex): stacked between horizontal slices, a
-//! quad with a reflex corner gives a hexahedron with a negative Jacobian at that corner, so
-//! "valid" in the seed's sense is not enough for a simulation mesh. A node next to a quad
-//! below score 4 is deflected by random vectors of exponentially growing length (seeded,
-//! deterministic); the first deflection that raises the summed score of its four quads is
-//! kept and the scan starts anew, as in the seed.
+//! Two entry points, both never worse than their input in inverted quads or smallest
+//! corner sine (every accepted move is checked on its patch):
 //!
-//! *Smoothing.* 20 Gauss–Seidel sweeps of Laplacian smoothing: every interior node moves to
-//! the centre of gravity of its eight neighbours (seed 1.5.2). A move that would make one of
-//! its four quads non-convex is rejected (and counted), so smoothing never undoes untangling.
+//! * [`untangle_on_ring`], on by default in the pipeline: only quads that are invalid or
+//!   nearly flat and their neighbourhood move, by max-min / Knupp-target moves of interior
+//!   nodes and slides of boundary nodes along the ring ([`untangle`], [`slide`]).
+//! * [`improve_on_ring`] (`--improve`): untangling, then the seed's Laplacian sweeps and the
+//!   angle/length shape optimisation, each move kept only where it does not harm, then the
+//!   constrained quality pass on the scaled Jacobian and the regularised shape measure
+//!   ([`smooth`]), then untangling again for anything left. [`improve`] is the same with the
+//!   boundary nodes fixed.
+//!
+//! The seed's own untangling (random deflections of exponentially growing length, kept when
+//! the four quads' triangle score rises, 1.5.2) remains as the last resort for stragglers.
+//!
+//! References: P. Knupp, "Hexahedral and tetrahedral mesh untangling", Eng. Comput. 17
+//! (2001); L. Freitag, P. Plassmann, "Local optimization-based simplicial mesh untangling and
+//! improvement", IJNME 49 (2000); J. M. Escobar et al., "Simultaneous untangling and smoothing
+//! of tetrahedral meshes", CMAME 192 (2003), and its quad/hex form by E. Ruiz-Gironès et al.;
+//! the "smart" smoothing of Mesquite and Cubit (accept a move only if the patch's minimum
+//! quality does not drop). Summary: `../shared/reference/untangling.md`.
 
+pub mod measure;
+pub mod slide;
+pub mod untangle;
+pub mod smooth;
+
+use crate::boundary::BoundaryRing;
 use crate::geom::{Point2, Vector2, orient2d};
+use crate::quadrangulate::Domain;
+use slide::Slider;
+pub use smooth::QualityParams;
+pub use untangle::{UntangleInfo, UntangleParams};
 
 /// Tunables of the improvement step.
 #[derive(Debug, Clone, PartialEq)]
@@ -42,6 +63,10 @@ pub struct ImproveParams {
     pub max_moves_per_node: usize,
     /// Seed of the deflection generator.
     pub seed: u64,
+    /// The optimisation-based untangler.
+    pub untangle: UntangleParams,
+    /// The constrained quality pass.
+    pub quality: QualityParams,
 }
 
 impl Default for ImproveParams {
@@ -60,6 +85,8 @@ impl Default for ImproveParams {
             growth: 1.03,
             max_moves_per_node: 50,
             seed: 0,
+            untangle: UntangleParams::default(),
+            quality: QualityParams::default(),
         }
     }
 }
@@ -67,22 +94,75 @@ impl Default for ImproveParams {
 /// What the improvement did.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct ImproveInfo {
-    /// Accepted untangling deflections.
+    /// Accepted untangling moves (optimiser moves, slides and seed deflections).
     pub untangle_moves: usize,
-    /// Quads still not strictly convex after untangling.
+    /// Quads still not strictly convex at the end.
     pub remaining_invalid: usize,
-    /// Smoothing moves rejected because they would have made a quad non-convex.
+    /// Smoothing moves rejected because they would have made a quad worse.
     pub rejected_smoothing_moves: usize,
+    /// Boundary nodes slid along the ring.
+    pub slides: usize,
 }
 
-/// Untangles (if needed) and then smooths the grid in place.
-pub fn improve(points: &mut [Point2], n: usize, params: &ImproveParams) -> ImproveInfo {
-    let mut info = untangle(points, n, params);
-    info.rejected_smoothing_moves =
-        smooth(points, n, params.smoothing_sweeps, params.min_corner_sine);
-    optimize_shape(points, n, params);
+/// The default step: untangles invalid and nearly flat quads of a grid on `ring` (boundary
+/// nodes slide along it; `ring = None` keeps them fixed). Never worse than the input.
+pub fn untangle_on_ring(
+    points: &mut [Point2],
+    n: usize,
+    ring: Option<&BoundaryRing>,
+    domain: Domain,
+    params: &ImproveParams,
+) -> ImproveInfo {
+    let mut slider = ring.and_then(|r| Slider::new(r, domain, n, points, params.untangle.min_gap));
+    let u = untangle::untangle(points, n, slider.as_mut(), &params.untangle);
+    let mut info =
+        ImproveInfo { untangle_moves: u.moves, slides: u.slides, ..ImproveInfo::default() };
+    if u.remaining_invalid > 0 {
+        info.untangle_moves += seed_untangle(points, n, params);
+    }
     info.remaining_invalid = count_invalid(points, n);
     info
+}
+
+/// `--improve`: untangling, smoothing and the quality pass on a grid on `ring` (see the
+/// module documentation). Never worse than the input in inverted quads or smallest corner
+/// sine.
+pub fn improve_on_ring(
+    points: &mut [Point2],
+    n: usize,
+    ring: Option<&BoundaryRing>,
+    domain: Domain,
+    params: &ImproveParams,
+) -> ImproveInfo {
+    let input = points.to_vec();
+    let before = measure::grid_state(points, n);
+    let mut slider = ring.and_then(|r| Slider::new(r, domain, n, points, params.untangle.min_gap));
+    let u = untangle::untangle(points, n, slider.as_mut(), &params.untangle);
+    let mut info =
+        ImproveInfo { untangle_moves: u.moves, slides: u.slides, ..ImproveInfo::default() };
+    // The floor of the seed's smoothing and the shape optimisation: sin 10°, or the grid's
+    // smallest sine if that is higher, so neither can lower the grid's minimum.
+    let floor = params.min_corner_sine.max(measure::grid_state(points, n).1);
+    info.rejected_smoothing_moves = smooth(points, n, params.smoothing_sweeps, floor);
+    optimize_shape(points, n, params, floor);
+    info.untangle_moves += smooth::optimise(points, n, slider.as_mut(), &params.quality);
+    let u = untangle::untangle(points, n, slider.as_mut(), &params.untangle);
+    info.untangle_moves += u.moves;
+    info.slides += u.slides;
+    if u.remaining_invalid > 0 {
+        info.untangle_moves += seed_untangle(points, n, params);
+    }
+    let after = measure::grid_state(points, n);
+    if after.0 > before.0 || (after.0 == before.0 && after.1 < before.1) {
+        points.copy_from_slice(&input); // cannot happen move by move; kept as the guarantee
+    }
+    info.remaining_invalid = count_invalid(points, n);
+    info
+}
+
+/// Untangles (if needed) and then smooths the grid in place, boundary nodes fixed.
+pub fn improve(points: &mut [Point2], n: usize, params: &ImproveParams) -> ImproveInfo {
+    improve_on_ring(points, n, None, Domain::Square1, params)
 }
 
 /// Number of convex corners of quad (i, j): the seed's score, 0..=4.
@@ -124,26 +204,20 @@ fn all_convex_around(points: &[Point2], n: usize, i: usize, j: usize) -> bool {
     quads_around(n, i, j).all(|(qi, qj)| quad_score(points, n, qi, qj) == 4)
 }
 
-/// Smallest sine of a corner angle over the quads around node (i, j) (negative: reflex).
-fn min_corner_sine_around(points: &[Point2], n: usize, i: usize, j: usize) -> f64 {
-    let mut m = f64::INFINITY;
-    for (qi, qj) in quads_around(n, i, j) {
-        let c = quad_corners(points, n, qi, qj);
-        for k in 0..4 {
-            let (a, b, d) = (c[k], c[(k + 1) % 4], c[(k + 2) % 4]);
-            let (u, v) = (a - b, d - b);
-            let l = u.norm() * v.norm();
-            m = m.min(if l > 0.0 { crate::geom::cross2(v, u) / l } else { -1.0 });
-        }
-    }
-    m
-}
-
-/// Whether a move of node (i, j) keeps its quads acceptable: strictly convex, and no corner
-/// sharper or flatter than `floor` unless it already was (then it may not get worse).
-fn keeps_shape(points: &[Point2], n: usize, i: usize, j: usize, before: f64, floor: f64) -> bool {
-    let after = min_corner_sine_around(points, n, i, j);
-    after > 0.0 && after >= before.min(floor)
+/// Whether a move of node (i, j) keeps its quads acceptable: no more invalid quads than
+/// before, and no corner sine below `floor` unless the patch already was (then its smallest
+/// sine may not decrease). The callers pass floor ≥ the grid's smallest sine, so the grid's
+/// smallest sine never drops.
+fn keeps_shape(
+    points: &[Point2],
+    n: usize,
+    i: usize,
+    j: usize,
+    before: measure::PatchState,
+    floor: f64,
+) -> bool {
+    let after = measure::patch_state(points, n, i, j);
+    after.bad <= before.bad && after.min_sine >= before.min_sine.min(floor)
 }
 
 /// Mean length of the edges from interior node (i, j) to its four direct neighbours.
@@ -173,7 +247,8 @@ impl SplitMix64 {
     }
 }
 
-fn untangle(points: &mut [Point2], n: usize, params: &ImproveParams) -> ImproveInfo {
+/// The seed's untangling (1.5.2) on what the optimiser left; returns the accepted deflections.
+fn seed_untangle(points: &mut [Point2], n: usize, params: &ImproveParams) -> usize {
     let mut info = ImproveInfo::default();
     let mut rng = SplitMix64(params.seed ^ 0x6d79_6f6d_6573_6800);
     let budget = params.max_moves_per_node * n * n;
@@ -191,7 +266,7 @@ fn untangle(points: &mut [Point2], n: usize, params: &ImproveParams) -> ImproveI
         }
         break;
     }
-    info
+    info.untangle_moves
 }
 
 /// Tries random deflections of node (i, j); keeps the first that raises its quads' score.
@@ -237,9 +312,9 @@ fn smooth(points: &mut [Point2], n: usize, sweeps: usize, floor: f64) -> usize {
                     }
                 }
                 let old = points[k];
-                let before = min_corner_sine_around(points, n, i, j);
+                let before = measure::patch_state(points, n, i, j);
                 points[k] = Point2::from(c / 12.0);
-                if before > 0.0 && !keeps_shape(points, n, i, j, before, floor) {
+                if !keeps_shape(points, n, i, j, before, floor) {
                     points[k] = old;
                     rejected += 1;
                 }
@@ -254,7 +329,7 @@ fn smooth(points: &mut [Point2], n: usize, sweeps: usize, floor: f64) -> usize {
 /// neighbour angles formed with its edges, and the lengths ℓ of its four edges, h the slice's
 /// mean edge length. This targets exactly what the quality measures count (reference §3.11b)
 /// and, unlike Laplacian smoothing, opens the near-180° angles of the circle-2 layers.
-fn optimize_shape(points: &mut [Point2], n: usize, params: &ImproveParams) {
+fn optimize_shape(points: &mut [Point2], n: usize, params: &ImproveParams, floor: f64) {
     if params.shape_sweeps == 0 || n < 3 {
         return;
     }
@@ -267,7 +342,7 @@ fn optimize_shape(points: &mut [Point2], n: usize, params: &ImproveParams) {
             for i in 1..n - 1 {
                 let k = j * n + i;
                 let mut best = local_energy(points, n, i, j, h, params.length_weight);
-                let before = min_corner_sine_around(points, n, i, j);
+                let before = measure::patch_state(points, n, i, j);
                 let mut step = 0.05 * h;
                 for _ in 0..8 {
                     let mut moved = false;
@@ -280,8 +355,7 @@ fn optimize_shape(points: &mut [Point2], n: usize, params: &ImproveParams) {
                         let old = points[k];
                         points[k] = old + d;
                         let e = local_energy(points, n, i, j, h, params.length_weight);
-                        if e < best && keeps_shape(points, n, i, j, before, params.min_corner_sine)
-                        {
+                        if e < best && keeps_shape(points, n, i, j, before, floor) {
                             best = e;
                             moved = true;
                         } else {

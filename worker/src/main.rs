@@ -279,7 +279,8 @@ enum Command {
     },
     /// Write a generated muscle surface as binary STL.
     Synth {
-        /// fusiform, elliptic, concave, tilted or grooved.
+        /// fusiform, elliptic, concave, tilted, grooved, or one of the hard shapes kidney,
+        /// deep-groove, bent, waisted, twisted.
         #[arg(long, default_value = "fusiform")]
         shape: String,
         /// Points around each ring of the generated surface.
@@ -329,6 +330,11 @@ struct MeshArgs {
     /// Seed of the untangling step's random deflections.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Keep the seed's untouched pull-back of the parameter grid: no default untangling of
+    /// invalid or nearly flat quads (for comparisons with the original; may leave inverted
+    /// elements, which quality.json then warns about).
+    #[arg(long)]
+    no_untangle: bool,
     /// Unix time for the .bin header (default: SOURCE_DATE_EPOCH or now).
     #[arg(long)]
     timestamp: Option<i64>,
@@ -413,6 +419,7 @@ impl MeshArgs {
             triangulation,
             domain,
             improve,
+            untangle: !self.no_untangle,
             start_x: self.start_x,
             multiple_loops: self.loops,
             seed: self.seed,
@@ -655,7 +662,7 @@ fn run(cli: &Cli) -> Result<()> {
         Command::Demo { shape, out } => demo(cli.quiet, shape, out, &display)?,
         Command::Synth { shape, around, along, out } => {
             let s = synth::MuscleShape::named(shape).with_context(|| {
-                format!("unknown shape {shape:?}: use {}", synth::PRESET_NAMES.join(", "))
+                format!("unknown shape {shape:?}: use {}", synth::ALL_NAMES.join(", "))
             })?;
             if *around < 8 || *along < 3 {
                 bail!("--around must be ≥ 8 and --along ≥ 3 (got {around} and {along})");

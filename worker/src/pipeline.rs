@@ -123,14 +123,7 @@ pub fn mesh3d(
                 .to_string(),
         );
     }
-    let slice_params = SliceParams {
-        method: spec.triangulation,
-        domain: spec.domain,
-        n: spec.grid,
-        improve: (spec.improve && spec.domain != Domain::Circle1)
-            .then(|| ImproveParams { seed: spec.seed, ..params.improve.clone() }),
-        params,
-    };
+    let slice_params = SliceParams::new(spec, params);
     let slices = mesh_slices(&boundary, &slice_params, progress)?;
     timer.lap("slices");
 
@@ -193,21 +186,61 @@ impl Default for StageTimer {
     }
 }
 
-struct SliceParams<'a> {
-    method: Triangulation,
-    domain: Domain,
-    n: usize,
-    improve: Option<ImproveParams>,
-    params: &'a MeshParams,
+/// What to do after the pull-back of a slice's grid.
+#[derive(Debug, Clone, PartialEq)]
+pub enum SliceImprove {
+    /// The seed's untouched pull-back (`--no-untangle`, or the polar grid).
+    None,
+    /// The default: untangle invalid and nearly flat quads ([`improve::untangle_on_ring`]).
+    Untangle(ImproveParams),
+    /// `--improve`: untangle and smooth ([`improve::improve_on_ring`]).
+    Improve(ImproveParams),
+}
+
+/// The per-slice options of Alg. 1, from a job spec and the tunables.
+#[derive(Debug, Clone)]
+pub struct SliceParams<'a> {
+    pub method: Triangulation,
+    pub domain: Domain,
+    pub n: usize,
+    pub improve: SliceImprove,
+    pub params: &'a MeshParams,
+}
+
+impl<'a> SliceParams<'a> {
+    /// The per-slice options of `spec`: the polar grid (circle1) is never improved, its
+    /// collapsed centre and seam column would be tangled by the index-space optimiser.
+    pub fn new(spec: &MeshSpec, params: &'a MeshParams) -> SliceParams<'a> {
+        let ip = ImproveParams { seed: spec.seed, ..params.improve.clone() };
+        let improve = if spec.domain == Domain::Circle1 {
+            SliceImprove::None
+        } else if spec.improve {
+            SliceImprove::Improve(ip)
+        } else if spec.untangle {
+            SliceImprove::Untangle(ip)
+        } else {
+            SliceImprove::None
+        };
+        SliceParams {
+            method: spec.triangulation,
+            domain: spec.domain,
+            n: spec.grid,
+            improve,
+            params,
+        }
+    }
 }
 
 /// One meshed slice.
 #[derive(Debug, Clone)]
-struct SliceGrid {
-    points: Vec<Point2>,
-    untangle_moves: usize,
-    rejected: usize,
-    projected: usize,
+pub struct SliceGrid {
+    /// Grid nodes, index j·n + i.
+    pub points: Vec<Point2>,
+    pub untangle_moves: usize,
+    pub rejected: usize,
+    pub projected: usize,
+    /// Quads left with a non-positive corner.
+    pub remaining_invalid: usize,
 }
 
 /// Meshes every slice, in parallel over the available cores; results in slice order.
@@ -255,7 +288,8 @@ fn mesh_slices(
     results.into_iter().map(|r| r.expect("every slice was meshed")).collect()
 }
 
-fn mesh_slice(ring: &BoundaryRing, p: &SliceParams) -> Result<SliceGrid, MeshError> {
+/// Alg. 1 on one slice: triangulate → harmonic map → quadrangulate → untangle / improve.
+pub fn mesh_slice(ring: &BoundaryRing, p: &SliceParams) -> Result<SliceGrid, MeshError> {
     let (index, z) = (ring.index, ring.z);
     let tri = triangulate::triangulate(ring, p.method, &p.params.triangulate)
         .map_err(|error| MeshError::Triangulate { index, z, error })?;
@@ -270,14 +304,31 @@ fn mesh_slice(ring: &BoundaryRing, p: &SliceParams) -> Result<SliceGrid, MeshErr
         quadrangulate::quadrangulate(ring, &map, p.domain, p.n, &p.params.quadrangulate)
             .map_err(|error| MeshError::Quadrangulate { index, z, error })?;
     let mut points = grid.points;
-    let mut out =
-        SliceGrid { points: Vec::new(), untangle_moves: 0, rejected: 0, projected: info.projected };
-    if let Some(ip) = &p.improve {
-        let ip = ImproveParams { seed: ip.seed.wrapping_add(index as u64), ..ip.clone() };
-        let r = improve::improve(&mut points, p.n, &ip);
+    let mut out = SliceGrid {
+        points: Vec::new(),
+        untangle_moves: 0,
+        rejected: 0,
+        projected: info.projected,
+        remaining_invalid: 0,
+    };
+    let seeded = |ip: &ImproveParams| ImproveParams {
+        seed: ip.seed.wrapping_add(index as u64),
+        ..ip.clone()
+    };
+    let r = match &p.improve {
+        SliceImprove::None => None,
+        SliceImprove::Untangle(ip) => {
+            Some(improve::untangle_on_ring(&mut points, p.n, Some(ring), p.domain, &seeded(ip)))
+        }
+        SliceImprove::Improve(ip) => {
+            Some(improve::improve_on_ring(&mut points, p.n, Some(ring), p.domain, &seeded(ip)))
+        }
+    };
+    if let Some(r) = r {
         out.untangle_moves = r.untangle_moves;
         out.rejected = r.rejected_smoothing_moves;
     }
+    out.remaining_invalid = crate::quality::inverted_quads(&points, p.n, p.n);
     out.points = points;
     Ok(out)
 }

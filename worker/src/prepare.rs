@@ -27,7 +27,8 @@ pub use bvh::{Bvh, Nearest, closest_point_on_triangle};
 pub use compare::{Hausdorff, HausdorffParams, OneSided, hausdorff};
 pub use holes::{Hole, HoleParams, HoleReport, SkipReason, boundary_loops, close_holes};
 pub use interior::{
-    InteriorParams, ORIGINAL_DIRECTIONS, SEED_DIRECTIONS, interior_flags, ray_hits, remove_flagged,
+    InteriorParams, ORIGINAL_DIRECTIONS, SEED_DIRECTIONS, interior_flags, ray_hits, removable,
+    remove_flagged,
 };
 pub use transform::{
     AlignError, Alignment, CropMode, Rotation, Transform, align_z, crop_box, vertex_centroid,
@@ -138,7 +139,7 @@ pub fn prepare(
     let (mut removed_triangles, mut after_removal) = (0, None);
     if params.remove_interior {
         let t = Instant::now();
-        let flags = interior_flags(&s, &params.interior);
+        let flags = removable(&s, &interior_flags(&s, &params.interior));
         removed_triangles = flags.iter().filter(|&&f| f).count();
         if removed_triangles == s.triangles.len() {
             return Err(PrepareError::AllRemoved { triangles: removed_triangles });

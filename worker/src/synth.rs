@@ -5,18 +5,27 @@
 //! The cross-section at height z is a polar curve around the centre c(z) = tilt·z:
 //!
 //! ```text
-//! q(z, θ) = c(z) + s(z)·ρ(θ − τ(z))·(cos θ, sin θ)
+//! q(z, θ) = c(z) + s(z)·ρ(z, θ − τ(z))·(cos θ, sin θ)
+//! c(z)    = tilt·z + bend·sin(πz/L)²                   the axis: tilted, optionally bent
 //! s(z)    = r_end + (1 − r_end)·sin(πz/L)^p            fusiform profile, s(0) = s(L) = r_end
 //! τ(z)    = twist·z/L                                  the shape rotates with z
-//! ρ(φ)    = ρ_e(φ)·(1 − κ·((1 + sin φ)/2)^4)·(1 − d·exp((cos(φ − φ_g) − 1)/σ²))
-//! ρ_e(φ)  = a·b / √((b·cos φ)² + (a·sin φ)²)           the ellipse with half-axes a (x), b (y)
+//! ρ(z, φ) = ρ_e(z, φ)·(1 − κ·((1 + sin φ)/2)^4)·(1 − d·G(φ − φ_g, σ))·(1 + h·G(φ − φ_h, σ_h))
+//! ρ_e     = a(z)·b(z) / √((b(z)·cos φ)² + (a(z)·sin φ)²)  the ellipse, half-axes a (x), b (y)
+//! a(z)    = a·(1 − w_x·W(z)),  b(z) = b·(1 − w_y·W(z)),  W(z) = exp(−((z/L − z_w)/σ_w)²)
+//! G(ψ, σ) = exp((cos ψ − 1)/σ²)
 //! ```
 //!
-//! κ (`concavity`) pushes in the +y side (a bean); the groove is a periodic Gaussian (von
-//! Mises) dent of relative depth d and width σ centred at φ_g. With κ < 1 and d < 1, ρ > 0,
-//! so every cross-section is a simple closed curve, star-shaped w.r.t. c(z): each ray from
-//! c(z) meets it once. Sampling θ uniformly therefore gives rings whose fan from c(z) is a
-//! valid triangulation, however concave the curve.
+//! κ (`concavity`) pushes in the +y side (a bean, a kidney for large κ); the groove is a
+//! periodic Gaussian (von Mises) dent G of relative depth d and width σ centred at φ_g; the
+//! horn a bump of relative height h, width σ_h at φ_h; the waist W narrows and flattens the
+//! section around z_w·L. With κ < 1 and d < 1, ρ > 0, so every cross-section is a simple
+//! closed curve, star-shaped w.r.t. c(z): each ray from c(z) meets it once. Sampling θ
+//! uniformly therefore gives rings whose fan from c(z) is a valid triangulation, however
+//! concave the curve.
+//!
+//! Besides the five everyday presets, [`HARD_NAMES`] are the shapes that break naive meshers
+//! (issue 9): a kidney section with a horn beside its notch, a deep narrow groove, a strongly
+//! bent axis, a flattening with a waist, and a flat section that turns half around along z.
 
 use crate::geom::{Point2, Point3};
 use crate::surface::Surface;
@@ -43,6 +52,25 @@ pub struct MuscleShape {
     pub groove: Option<Groove>,
     /// Rotation of the cross-section over the whole length, radians.
     pub twist: f64,
+    /// A narrow bump: ρ is multiplied by 1 + depth·G(φ − angle, width) (`depth` = its height
+    /// relative to the local radius, ≥ 0).
+    pub horn: Option<Groove>,
+    /// Bend of the axis: the centre moves by bend·sin(πz/L)² on top of the tilt, mm.
+    pub bend: [f64; 2],
+    /// A narrowing and flattening of the section around one height.
+    pub waist: Option<Waist>,
+}
+
+/// A waist: the half-axes shrink by the fractions `narrowing` ([x, y], each in [0, 1)) at
+/// z = position·L, with a Gaussian profile of width `width`·L.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Waist {
+    /// Height of the narrowest section as a fraction of the length.
+    pub position: f64,
+    /// Gaussian width as a fraction of the length, > 0.
+    pub width: f64,
+    /// Fractions of the x and y half-axes removed at the waist, in [0, 1).
+    pub narrowing: [f64; 2],
 }
 
 /// A narrow dent in the cross-section: ρ is multiplied by 1 − depth·exp((cos(φ − angle) − 1)/width²).
@@ -81,8 +109,26 @@ pub enum SynthError {
     InvalidResolution { field: &'static str, value: usize, min: usize },
 }
 
-/// Names accepted by [`MuscleShape::named`].
+/// The everyday presets.
 pub const PRESET_NAMES: [&str; 5] = ["fusiform", "elliptic", "concave", "tilted", "grooved"];
+
+/// The hard presets (issue 9): kidney section with a horn and a notch, a deep groove, a
+/// strong bend, a flattening with a waist, a section that turns along z.
+pub const HARD_NAMES: [&str; 5] = ["kidney", "deep-groove", "bent", "waisted", "twisted"];
+
+/// Every name accepted by [`MuscleShape::named`]: [`PRESET_NAMES`] then [`HARD_NAMES`].
+pub const ALL_NAMES: [&str; 10] = [
+    "fusiform",
+    "elliptic",
+    "concave",
+    "tilted",
+    "grooved",
+    "kidney",
+    "deep-groove",
+    "bent",
+    "waisted",
+    "twisted",
+];
 
 /// Exponent of the bean term ((1 + sin φ)/2)^4: wide enough to read as a bean, narrow enough
 /// that κ ≥ 0.2 already makes the +y side concave (curvature changes sign where ρ'' > ρ).
@@ -97,6 +143,10 @@ const AREA_QUADRATURE_POINTS: usize = 4096;
 /// error is below 1e-8 relative (checked against the closed form for p = 2).
 const VOLUME_QUADRATURE_INTERVALS: usize = 4000;
 
+/// Simpson intervals for the volume of a waisted shape: 400 put the error below 1e-8
+/// relative for waists of width ≥ 0.05·L.
+const WAIST_VOLUME_INTERVALS: usize = 400;
+
 impl MuscleShape {
     /// Biceps-like: 300 mm long, belly half-axes 25 × 20 mm, r_end 0.35, p = 1.5, straight.
     pub fn fusiform() -> Self {
@@ -110,6 +160,9 @@ impl MuscleShape {
             concavity: 0.0,
             groove: None,
             twist: 0.0,
+            horn: None,
+            bend: [0.0, 0.0],
+            waist: None,
         }
     }
 
@@ -145,7 +198,61 @@ impl MuscleShape {
         }
     }
 
-    /// The preset called `name` (one of [`PRESET_NAMES`]).
+    /// A kidney: strong bean concavity (κ = 0.6) with a narrow horn (35 % high, σ = 0.15 rad)
+    /// beside the notch, on a tilted axis, turning by 0.3 rad.
+    pub fn kidney() -> Self {
+        MuscleShape {
+            concavity: 0.6,
+            horn: Some(Groove { angle: 0.5 * PI + 0.75, width: 0.15, depth: 0.35 }),
+            tilt: [0.15, 0.1],
+            twist: 0.3,
+            ..Self::fusiform()
+        }
+    }
+
+    /// A deep narrow groove: 60 % deep, σ = 0.15 rad, on the −y side of a tilted muscle.
+    pub fn deep_groove() -> Self {
+        MuscleShape {
+            groove: Some(Groove { angle: -0.5 * PI, width: 0.15, depth: 0.6 }),
+            tilt: [0.21, 0.18],
+            ..Self::fusiform()
+        }
+    }
+
+    /// A strongly bent axis: the centre swings 60 mm in x and 30 mm in y at mid length
+    /// (slopes up to 0.63 against the z axis), with a grooved section.
+    pub fn bent() -> Self {
+        MuscleShape {
+            bend: [60.0, 30.0],
+            groove: Some(Groove { angle: -0.5 * PI, width: 0.3, depth: 0.3 }),
+            ..Self::fusiform()
+        }
+    }
+
+    /// A flattening with a waist: 30 × 12 mm half-axes, narrowed by 30 % in x and 55 % in y
+    /// around 60 % of the length, slightly concave.
+    pub fn waisted() -> Self {
+        MuscleShape {
+            radius_x: 30.0,
+            radius_y: 12.0,
+            concavity: 0.25,
+            waist: Some(Waist { position: 0.6, width: 0.12, narrowing: [0.3, 0.55] }),
+            ..Self::fusiform()
+        }
+    }
+
+    /// A flat, grooved section (30 × 12 mm) that turns by π along the length.
+    pub fn twisted() -> Self {
+        MuscleShape {
+            radius_x: 30.0,
+            radius_y: 12.0,
+            twist: PI,
+            groove: Some(Groove { angle: 0.5 * PI, width: 0.3, depth: 0.3 }),
+            ..Self::fusiform()
+        }
+    }
+
+    /// The preset called `name` (one of [`ALL_NAMES`]).
     pub fn named(name: &str) -> Option<Self> {
         match name {
             "fusiform" => Some(Self::fusiform()),
@@ -153,6 +260,11 @@ impl MuscleShape {
             "concave" => Some(Self::concave()),
             "tilted" => Some(Self::tilted()),
             "grooved" => Some(Self::grooved()),
+            "kidney" => Some(Self::kidney()),
+            "deep-groove" => Some(Self::deep_groove()),
+            "bent" => Some(Self::bent()),
+            "waisted" => Some(Self::waisted()),
+            "twisted" => Some(Self::twisted()),
             _ => None,
         }
     }
@@ -162,7 +274,10 @@ impl MuscleShape {
     /// at least 3 × 2 samples.
     pub fn validate(&self, res: Resolution) -> Result<(), SynthError> {
         let g = self.groove.clone().unwrap_or(Groove { angle: 0.0, width: 1.0, depth: 0.0 });
-        let checks: [(&'static str, f64, bool, &'static str); 11] = [
+        let h = self.horn.clone().unwrap_or(Groove { angle: 0.0, width: 1.0, depth: 0.0 });
+        let w =
+            self.waist.clone().unwrap_or(Waist { position: 0.5, width: 1.0, narrowing: [0.0; 2] });
+        let checks: [(&'static str, f64, bool, &'static str); 18] = [
             ("length", self.length, self.length > 0.0, "finite and > 0"),
             ("radius_x", self.radius_x, self.radius_x > 0.0, "finite and > 0"),
             ("radius_y", self.radius_y, self.radius_y > 0.0, "finite and > 0"),
@@ -179,6 +294,18 @@ impl MuscleShape {
             ("twist", self.twist, true, "finite"),
             ("groove.width", g.width, g.width > 0.0 && g.angle.is_finite(), "> 0 (angle finite)"),
             ("groove.depth", g.depth, (0.0..1.0).contains(&g.depth), "in [0, 1)"),
+            ("horn.width", h.width, h.width > 0.0 && h.angle.is_finite(), "> 0 (angle finite)"),
+            ("horn.depth", h.depth, h.depth >= 0.0, "≥ 0"),
+            ("bend[0]", self.bend[0], true, "finite"),
+            ("bend[1]", self.bend[1], true, "finite"),
+            ("waist.position", w.position, true, "finite"),
+            ("waist.width", w.width, w.width > 0.0, "> 0"),
+            (
+                "waist.narrowing",
+                w.narrowing[0].max(w.narrowing[1]),
+                w.narrowing.iter().all(|v| (0.0..1.0).contains(v)),
+                "in [0, 1) for x and y",
+            ),
         ];
         for (field, value, ok, expected) in checks {
             if !(ok && value.is_finite()) {
@@ -198,9 +325,24 @@ impl MuscleShape {
         Ok(())
     }
 
-    /// Centre c(z) = (tilt[0]·z, tilt[1]·z) of the cross-section, mm.
+    /// Centre c(z) = tilt·z + bend·sin(πz/L)² of the cross-section, mm.
     pub fn centre(&self, z: f64) -> Point2 {
-        Point2::new(self.tilt[0] * z, self.tilt[1] * z)
+        let b = (PI * z / self.length).sin().powi(2);
+        Point2::new(self.tilt[0] * z + self.bend[0] * b, self.tilt[1] * z + self.bend[1] * b)
+    }
+
+    /// Half-axes (a(z), b(z)) of the ellipse at height z: narrowed by the waist, if any.
+    fn half_axes(&self, z: f64) -> (f64, f64) {
+        match &self.waist {
+            None => (self.radius_x, self.radius_y),
+            Some(w) => {
+                let g = (-((z / self.length - w.position) / w.width).powi(2)).exp();
+                (
+                    self.radius_x * (1.0 - w.narrowing[0] * g),
+                    self.radius_y * (1.0 - w.narrowing[1] * g),
+                )
+            }
+        }
     }
 
     /// Profile factor s(z) = r_end + (1 − r_end)·sin(πz/L)^p (z clamped to [0, L]).
@@ -210,23 +352,26 @@ impl MuscleShape {
         r + (1.0 - r) * (PI * t).sin().max(0.0).powf(self.profile_exponent)
     }
 
-    /// Polar radius ρ(φ) of the unscaled cross-section, mm (see the module formula).
-    fn base_radius(&self, phi: f64) -> f64 {
-        let (a, b) = (self.radius_x, self.radius_y);
+    /// Polar radius ρ(z, φ) of the unscaled cross-section, mm (see the module formula).
+    fn base_radius(&self, z: f64, phi: f64) -> f64 {
+        let (a, b) = self.half_axes(z);
         let (s, c) = phi.sin_cos();
         let ellipse = a * b / ((b * c).powi(2) + (a * s).powi(2)).sqrt();
         let bean = 1.0 - self.concavity * (0.5 * (1.0 + s)).powi(BEAN_EXPONENT);
         let groove = self.groove.as_ref().map_or(1.0, |g| {
             1.0 - g.depth * (((phi - g.angle).cos() - 1.0) / (g.width * g.width)).exp()
         });
-        ellipse * bean * groove
+        let horn = self.horn.as_ref().map_or(1.0, |h| {
+            1.0 + h.depth * (((phi - h.angle).cos() - 1.0) / (h.width * h.width)).exp()
+        });
+        ellipse * bean * groove * horn
     }
 
     /// The exact boundary point q(z, θ) of the cross-section at height z in direction θ
     /// (radians from +x, seen from +z around the centre c(z)), mm.
     pub fn cross_section(&self, z: f64, theta: f64) -> Point2 {
         let phi = theta - self.twist * z / self.length;
-        let r = self.radius_scale(z) * self.base_radius(phi);
+        let r = self.radius_scale(z) * self.base_radius(z, phi);
         self.centre(z) + r * crate::geom::Vector2::new(theta.cos(), theta.sin())
     }
 
@@ -235,12 +380,22 @@ impl MuscleShape {
     pub fn area(&self, z: f64) -> f64 {
         let n = AREA_QUADRATURE_POINTS;
         let h = TAU / n as f64;
-        let integral: f64 = (0..n).map(|k| self.base_radius(k as f64 * h).powi(2)).sum::<f64>() * h;
+        let integral: f64 =
+            (0..n).map(|k| self.base_radius(z, k as f64 * h).powi(2)).sum::<f64>() * h;
         self.radius_scale(z).powi(2) * 0.5 * integral
     }
 
-    /// Volume ∫₀ᴸ A(z) dz of the analytic shape, mm³ (composite Simpson rule).
+    /// Volume ∫₀ᴸ A(z) dz of the analytic shape, mm³ (composite Simpson rule; with a waist
+    /// the area does not factor into s(z)² times a constant, so it is integrated directly on
+    /// [`WAIST_VOLUME_INTERVALS`] intervals).
     pub fn volume(&self) -> f64 {
+        if self.waist.is_some() {
+            let n = WAIST_VOLUME_INTERVALS;
+            let h = self.length / n as f64;
+            let a = |k: usize| self.area(k as f64 * h);
+            let inner: f64 = (1..n).map(|k| if k % 2 == 1 { 4.0 } else { 2.0 } * a(k)).sum();
+            return h / 3.0 * (a(0) + inner + a(n));
+        }
         let n = VOLUME_QUADRATURE_INTERVALS;
         let h = self.length / n as f64;
         let a0 = self.area(0.5 * self.length) / self.radius_scale(0.5 * self.length).powi(2);
@@ -283,7 +438,7 @@ mod tests {
     use crate::geom::orient2d;
 
     fn presets() -> Vec<(&'static str, MuscleShape)> {
-        PRESET_NAMES.iter().map(|&n| (n, MuscleShape::named(n).unwrap())).collect()
+        ALL_NAMES.iter().map(|&n| (n, MuscleShape::named(n).unwrap())).collect()
     }
 
     /// Ring k of a surface built with `res`, projected to the plane.
@@ -353,7 +508,8 @@ mod tests {
             let right_turns =
                 (0..n).filter(|&j| orient2d(pts[(j + n - 1) % n], pts[j], pts[(j + 1) % n]) < 0.0);
             let concave = right_turns.count() > 0;
-            assert_eq!(concave, name == "concave" || name == "grooved", "{name}");
+            let flat = ["fusiform", "elliptic", "tilted"];
+            assert_eq!(concave, !flat.contains(&name), "{name}");
         }
     }
 

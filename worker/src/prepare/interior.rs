@@ -137,6 +137,27 @@ pub fn ray_hits(o: Point3, d: Vector3, tri: &[Point3; 3], parallel_tol: f64, t_m
     f * e2.dot(&q) > t_min
 }
 
+/// The flags that may really be removed: none if the surface is a closed 2-manifold (every
+/// edge shared by exactly two triangles), else all of them. Interior faces of an element-mesh
+/// export always meet the outer surface in non-manifold edges, so a closed 2-manifold has
+/// nothing to remove; but in its deep folds the four rays from a real surface triangle can
+/// all hit the surface (issue 9: the rule alone flagged 13 triangles of the closed
+/// `biceps_full.stl`, and removing them opened it, χ = −9).
+pub fn removable(surface: &Surface, flags: &[bool]) -> Vec<bool> {
+    use std::collections::HashMap;
+    let key = |a: u32, b: u32| if a < b { (a, b) } else { (b, a) };
+    let mut edges: HashMap<(u32, u32), u32> = HashMap::new();
+    for tri in &surface.triangles {
+        for k in 0..3 {
+            *edges.entry(key(tri[k], tri[(k + 1) % 3])).or_default() += 1;
+        }
+    }
+    if edges.values().all(|&c| c == 2) {
+        return vec![false; flags.len()];
+    }
+    flags.to_vec()
+}
+
 /// The triangles not flagged interior, vertices compacted (first-use order kept).
 pub fn remove_flagged(surface: &Surface, flags: &[bool]) -> Surface {
     let kept: Vec<[u32; 3]> = surface

@@ -274,3 +274,19 @@ fn benchmark_reports_the_figures() {
     assert!(b.closed && b.euler_characteristic == 2);
     assert!(b.hausdorff_to_full.unwrap().distance < 0.01);
 }
+
+#[test]
+fn interior_removal_never_opens_a_closed_manifold() {
+    // Issue 9: on the closed biceps_full.stl the four-ray rule alone flags real triangles in
+    // the deep folds (13, measured) and removing them opened the surface (χ = −9). Only
+    // flagged triangles connected to a non-manifold edge are removed, so nothing goes here.
+    let full = biceps_full_shifted();
+    let flagged = interior_flags(&full, &InteriorParams::default()).iter().filter(|&&f| f).count();
+    assert!(flagged > 0, "the rule alone flags triangles of the closed surface");
+    let params = PrepareParams { remove_interior: true, ..Default::default() };
+    let (out, report) = prepare(&full, &params).unwrap();
+    assert_eq!(report.removed_triangles, 0);
+    let topo = out.topology();
+    assert!(topo.closed && topo.consistently_oriented && topo.euler_characteristic == 2);
+    assert_eq!(out.triangles.len(), full.triangles.len());
+}
