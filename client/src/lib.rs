@@ -232,7 +232,7 @@ impl Client {
         spec: &JobSpec,
         idempotency_key: Option<&str>,
     ) -> Result<JobInfo, ClientError> {
-        let mut rb = self.request(reqwest::Method::POST, "v1/jobs").json(spec);
+        let mut rb = self.request(reqwest::Method::POST, "v1/jobs").json(&minimal_spec(spec));
         if let Some(k) = idempotency_key {
             rb = rb.header("Idempotency-Key", k);
         }
@@ -241,7 +241,8 @@ impl Client {
 
     /// `POST /v1/jobs?dry_run=true`: the resolved spec and the estimate, nothing stored.
     pub async fn dry_run(&self, spec: &JobSpec) -> Result<DryRun, ClientError> {
-        let rb = self.request(reqwest::Method::POST, "v1/jobs?dry_run=true").json(spec);
+        let rb =
+            self.request(reqwest::Method::POST, "v1/jobs?dry_run=true").json(&minimal_spec(spec));
         self.send_json(rb).await
     }
 
@@ -322,6 +323,45 @@ impl Client {
     }
 }
 
+/// The spec as JSON with every field that equals its default left out (the optional
+/// sections `fibers`, `spline`, `layers` stay, as `{}` when all defaults). The server fills
+/// the defaults back in; a client built with a newer `proto` (a new field at its default)
+/// still talks to an older server, whose specs refuse unknown fields.
+pub fn minimal_spec(spec: &JobSpec) -> serde_json::Value {
+    use myomesh_proto::spec::{FiberSpec, LayersSpec, SplineSpec};
+    let mut full = JobSpec::new(spec.surface.clone());
+    full.fibers = Some(FiberSpec::default());
+    full.spline = Some(SplineSpec::default());
+    full.layers = Some(LayersSpec::default());
+    let v = serde_json::to_value(spec).expect("a spec serializes");
+    let d = serde_json::to_value(&full).expect("a spec serializes");
+    let mut out = prune(&v, &d);
+    for section in ["fibers", "spline", "layers"] {
+        if v.get(section).is_some_and(|x| !x.is_null()) && out.get(section).is_none() {
+            out[section] = serde_json::json!({});
+        }
+    }
+    out["surface"] = serde_json::Value::String(spec.surface.clone());
+    out
+}
+
+fn prune(v: &serde_json::Value, d: &serde_json::Value) -> serde_json::Value {
+    let (Some(vm), Some(dm)) = (v.as_object(), d.as_object()) else { return v.clone() };
+    let mut out = serde_json::Map::new();
+    for (k, x) in vm {
+        match dm.get(k) {
+            Some(y) if x == y => {}
+            Some(y) if x.is_object() && y.is_object() => {
+                out.insert(k.clone(), prune(x, y));
+            }
+            _ => {
+                out.insert(k.clone(), x.clone());
+            }
+        }
+    }
+    serde_json::Value::Object(out)
+}
+
 /// Percent-encodes a path segment (ids and artifact names are plain, but never trust that).
 pub(crate) fn seg(s: &str) -> String {
     let mut out = String::with_capacity(s.len());
@@ -388,5 +428,21 @@ mod tests {
         assert!(Client::new("https://x", "t").is_err());
         assert!(Client::new("http://x", "a b").is_err());
         assert!(!format!("{c:?}").contains("tok"));
+    }
+
+    #[test]
+    fn minimal_specs_keep_only_what_differs() {
+        let mut spec = JobSpec::new("s1");
+        assert_eq!(minimal_spec(&spec), serde_json::json!({ "surface": "s1" }));
+        spec.mesh.grid = 7;
+        spec.fibers = Some(myomesh_proto::spec::FiberSpec::default());
+        let m = minimal_spec(&spec);
+        assert_eq!(m, serde_json::json!({ "surface": "s1", "mesh": { "grid": 7 }, "fibers": {} }));
+        // The server reads it back to the same spec.
+        assert_eq!(JobSpec::from_json(&m.to_string()).unwrap(), spec);
+        spec.fibers.as_mut().unwrap().level = 2;
+        let m = minimal_spec(&spec);
+        assert_eq!(m["fibers"], serde_json::json!({ "level": 2 }));
+        assert_eq!(JobSpec::from_json(&m.to_string()).unwrap(), spec);
     }
 }

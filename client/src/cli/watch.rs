@@ -74,6 +74,9 @@ impl Display {
         }
         match &ev.kind {
             EventKind::State { state, reason } => {
+                if *state == myomesh_proto::api::JobState::Queued {
+                    self.percent = 0.0; // requeued: the next attempt starts over
+                }
                 let why = reason.as_deref().map(|r| format!(" ({r})")).unwrap_or_default();
                 self.note(&format!("{} job {} {}{why}", self.tag(), ev.job_id, state.name()));
             }
