@@ -86,6 +86,7 @@ pub mod codes {
 
 /// The body of every error answer.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct ErrorBody {
     /// One of [`codes`].
     pub code: String,
@@ -93,6 +94,7 @@ pub struct ErrorBody {
     pub message: String,
     /// For `invalid_spec` / `too_large`: every field at fault with its value and allowed range.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<Object>))]
     pub fields: Vec<FieldError>,
     /// The request id (also in the `x-request-id` header and the server log).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -101,6 +103,7 @@ pub struct ErrorBody {
 
 /// An uploaded surface, as checked by the server.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct SurfaceInfo {
     pub id: String,
     /// Hex sha256 of the uploaded bytes.
@@ -120,6 +123,7 @@ pub struct SurfaceInfo {
 
 /// Where a job is in its life.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum JobState {
     Queued,
@@ -150,6 +154,7 @@ impl JobState {
 
 /// Whose fault a failed job is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum FailureKind {
     /// The input or the options (a surface that cannot be meshed, a spec the pipeline refuses).
@@ -160,6 +165,7 @@ pub enum FailureKind {
 
 /// Why a job failed.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct JobFailure {
     pub kind: FailureKind,
     /// A stable snake_case code (the pipeline's error class, or `attempts_exhausted`).
@@ -169,6 +175,7 @@ pub struct JobFailure {
 
 /// A file a job produced.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct ArtifactInfo {
     pub name: String,
     pub bytes: u64,
@@ -177,6 +184,7 @@ pub struct ArtifactInfo {
 
 /// Timings of a job, Unix seconds.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct JobTimes {
     pub created_at: f64,
     pub started_at: Option<f64>,
@@ -185,12 +193,14 @@ pub struct JobTimes {
 
 /// A job as `GET /v1/jobs/{id}` shows it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct JobInfo {
     pub id: String,
     pub owner: String,
     pub state: JobState,
     /// The resolved spec (defaults filled in, `output.timestamp` fixed at submission so that a
     /// requeued job writes the same bytes).
+    #[cfg_attr(feature = "openapi", schema(value_type = Object))]
     pub spec: JobSpec,
     /// MPI ranks the job needs (8^ℓ for the parallel algorithm, else 1).
     pub ranks: usize,
@@ -214,6 +224,7 @@ pub struct JobInfo {
 
 /// A page of jobs, newest first.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct JobList {
     pub jobs: Vec<JobInfo>,
     /// Pass as `cursor` for the next page; `None` on the last page.
@@ -222,13 +233,17 @@ pub struct JobList {
 
 /// What `POST /v1/jobs?dry_run=true` answers: the job as it would run, without running it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct DryRun {
+    #[cfg_attr(feature = "openapi", schema(value_type = Object))]
     pub spec: JobSpec,
+    #[cfg_attr(feature = "openapi", schema(value_type = Object))]
     pub estimate: crate::estimate::Estimate,
 }
 
 /// One thing that happened to a job. `id` increases by one per job, from 1.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct JobEvent {
     pub id: u64,
     pub job_id: String,
@@ -241,6 +256,7 @@ pub struct JobEvent {
 /// What an event says. Serialized with a `type` tag (`state`, `stage_start`, …), which is also
 /// the SSE `event:` name.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(tag = "type", rename_all = "snake_case")]
 pub enum EventKind {
     /// The job changed state (`reason` says why: requeued after a lost pool, cancelled by …).
@@ -271,6 +287,7 @@ impl EventKind {
 
 /// A pool introduces itself.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct PoolRegister {
     /// A name for logs and `GET /v1/pools` (e.g. host and Slurm job id).
     pub name: String,
@@ -283,6 +300,7 @@ pub struct PoolRegister {
 
 /// The server's answer to [`PoolRegister`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct PoolRegistered {
     pub pool_id: String,
     /// Send a heartbeat (or events) at least this often.
@@ -293,6 +311,7 @@ pub struct PoolRegistered {
 
 /// A registered pool, as the admin sees it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct PoolInfo {
     pub id: String,
     pub name: String,
@@ -304,18 +323,21 @@ pub struct PoolInfo {
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct PoolList {
     pub pools: Vec<PoolInfo>,
 }
 
 /// A job handed to a pool.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Lease {
     pub lease_id: String,
     pub job_id: String,
     /// 1 for the first attempt.
     pub attempt: u32,
     /// The resolved spec; `surface` is the surface id.
+    #[cfg_attr(feature = "openapi", schema(value_type = Object))]
     pub spec: JobSpec,
     pub ranks: usize,
     pub surface_sha256: String,
@@ -324,6 +346,7 @@ pub struct Lease {
 
 /// The server's answer to every lease call.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct LeaseReply {
     /// The user cancelled the job: stop, then call `fail` or simply lease anew.
     pub cancel: bool,
@@ -331,12 +354,14 @@ pub struct LeaseReply {
 
 /// Progress a pool reports, batched; the server assigns the event ids.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct WorkerEvents {
     pub events: Vec<EventKind>,
 }
 
 /// The job ended well; every artifact has been uploaded.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Complete {
     /// The artifact names, so that the server can check none is missing.
     pub artifacts: Vec<String>,
@@ -344,6 +369,7 @@ pub struct Complete {
 
 /// The job ended with an error.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Fail {
     pub failure: JobFailure,
 }
