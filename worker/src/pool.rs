@@ -146,7 +146,8 @@ struct ParallelJob {
 
 /// How a parallel job ended on rank 0.
 enum Outcome {
-    Ran(Result<Vec<PathBuf>, JobError>),
+    /// The result, and the directory holding its files (removed once they are uploaded).
+    Ran(Result<Vec<PathBuf>, JobError>, JobDir),
     /// A rank could not set the job up (every rank's message).
     Setup(String),
 }
@@ -250,7 +251,10 @@ fn control(
             }
         };
         match outcome {
-            Outcome::Ran(result) => leader.finish(running, result),
+            Outcome::Ran(result, dir) => {
+                leader.finish(running, result);
+                drop(dir);
+            }
             Outcome::Setup(msg) => leader.fail_running(running, "pool_setup", &msg),
         }
     };
@@ -268,7 +272,7 @@ fn run_serial(args: &PoolArgs, a: &Assignment, surface: &[u8], p: &dyn Progress)
     let mut spec = a.spec.clone();
     spec.surface = JobDir::SURFACE.into();
     let result = dispatch(&spec, dir.path(), &dir.path().join("out"), p, &comm::SingleRank);
-    Outcome::Ran(result)
+    Outcome::Ran(result, dir)
 }
 
 /// A parallel job on every rank of the world (collective): each rank's own directory, an
@@ -292,7 +296,8 @@ fn run_parallel(
     };
     let mut spec = a.spec.clone();
     spec.surface = JobDir::SURFACE.into();
-    Outcome::Ran(dispatch(&spec, dir.path(), &dir.path().join("out"), p, comm))
+    let result = dispatch(&spec, dir.path(), &dir.path().join("out"), p, comm);
+    Outcome::Ran(result, dir)
 }
 
 /// Until `job::run_job` (the collective dispatcher) lands: every job on rank 0 alone.

@@ -269,7 +269,14 @@ impl Leader {
             Ok(files) => {
                 let uploaded = self.upload_all(&run.lease_id, &run.job_id, &files);
                 self.stop_keeper(run.stop, run.keeper);
-                let Some(names) = uploaded else { return };
+                let names = match uploaded {
+                    Uploaded::All(names) => names,
+                    Uploaded::Dropped => return,
+                    Uploaded::Refused(failure) => {
+                        self.log(&run.job_id, &format!("upload refused: {}", failure.message));
+                        return self.report_failure(&run.lease_id, &run.job_id, failure);
+                    }
+                };
                 let (api, id) = (self.api.clone(), run.lease_id.clone());
                 let body = Complete { artifacts: names.clone() };
                 let flag = self.shutdown.clone();
@@ -331,17 +338,13 @@ impl Leader {
         }
     }
 
-    /// Every file as an artifact named by its file name; `None` if the job's result must be
-    /// dropped (lease lost, shutdown) or was refused (then the job is reported as failed).
-    fn upload_all(
-        &mut self,
-        lease_id: &str,
-        job_id: &str,
-        files: &[PathBuf],
-    ) -> Option<Vec<String>> {
+    /// Every file as an artifact named by its file name (in order, once per name).
+    fn upload_all(&self, lease_id: &str, job_id: &str, files: &[PathBuf]) -> Uploaded {
         let mut names = Vec::new();
         for f in files {
-            let name = f.file_name()?.to_string_lossy().into_owned();
+            let Some(name) = f.file_name().map(|n| n.to_string_lossy().into_owned()) else {
+                continue;
+            };
             if names.contains(&name) {
                 continue;
             }
@@ -351,21 +354,19 @@ impl Leader {
             match r {
                 Ok(info) => names.push(info.name),
                 Err(e @ CallError::Rejected { .. }) => {
-                    let failure = JobFailure {
+                    return Uploaded::Refused(JobFailure {
                         kind: FailureKind::SystemError,
                         code: "artifact_rejected".into(),
                         message: format!("{name}: {e}"),
-                    };
-                    self.report_failure(lease_id, job_id, failure);
-                    return None;
+                    });
                 }
                 Err(e) => {
                     self.log(job_id, &format!("upload of {name}: {e}; result dropped"));
-                    return None;
+                    return Uploaded::Dropped;
                 }
             }
         }
-        Some(names)
+        Uploaded::All(names)
     }
 
     /// Asks the keeper to send what is left and waits for it (a shutdown cuts this short).
@@ -390,6 +391,17 @@ impl Leader {
             }
         })
     }
+}
+
+/// How the uploads of a job's files went.
+#[derive(Debug)]
+enum Uploaded {
+    /// Every file, by artifact name.
+    All(Vec<String>),
+    /// The lease was lost or the pool shuts down: nothing to report.
+    Dropped,
+    /// The server refused a file: the job fails.
+    Refused(JobFailure),
 }
 
 /// Retries `call` while the server is unavailable, with back-off; a shutdown ends the
