@@ -165,6 +165,33 @@ impl FiberReport {
     }
 }
 
+    /// Parallel algorithm (Alg. 3): the MPI ranks that worked on the job.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ranks: Option<usize>,
+    /// Parallel algorithm: one entry per recursion level.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub levels: Vec<ParallelLevelReport>,
+}
+
+/// One level of the parallel algorithm in `quality.json`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct ParallelLevelReport {
+    pub level: usize,
+    pub ranks: usize,
+    /// Wall time per stage on rank 0 (mesh, laplace, ghost layers, trace), seconds.
+    pub stage_seconds: Vec<(String, f64)>,
+    /// Streamlines traced over all ranks, those sampled at every level, those invalid.
+    pub streamlines_traced: usize,
+    pub streamlines_valid: usize,
+    pub streamlines_invalid: usize,
+    /// Repairs by mechanism: #1 copies from the neighbouring rank, #2 corners from the border,
+    /// #3 interpolation along faces and centre lines, #4 key-fiber repair (last level).
+    pub repaired: [usize; 4],
+    pub min_scaled_jacobian: f64,
+    pub inverted_elements: usize,
+    pub laplace_unknowns: usize,
+    pub laplace_iterations: usize,
+    pub laplace_residual: f64,
 /// Quality of one mesh of a `layers` run (muscle, tendon tube or fat layer).
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct LayerMeshReport {

@@ -437,7 +437,9 @@ impl FiberSpec {
         if ok && lo >= hi {
             c.fail("fibers.z_range", format!("[{lo}, {hi}]"), "bottom < top");
         }
-        if self.fibers < 3 || self.fibers > limits::FIBERS || self.fibers % 2 == 0 {
+        if self.algorithm == FiberAlgorithm::Parallel {
+            self.check_parallel(c);
+        } else if self.fibers < 3 || self.fibers > limits::FIBERS || self.fibers % 2 == 0 {
             c.fail(
                 "fibers.fibers",
                 self.fibers,
@@ -484,6 +486,51 @@ impl FiberSpec {
 }
 
 /// A whole job as submitted: where the surface comes from and what to build from it.
+impl FiberSpec {
+    /// The parallel algorithm's options. `fibers` is derived there
+    /// ([`FiberSpec::fibers_with_boundary`]); the default 9 stands for "derived", any other
+    /// value must equal the derived count (an inconsistent value is refused, not ignored).
+    fn check_parallel(&self, c: &mut Checker) {
+        if self.level > 3 {
+            c.fail("fibers.level", self.level, "an integer in [0, 3] (8^level MPI ranks)");
+        }
+        if !(2..=64).contains(&self.elements_x) {
+            c.fail("fibers.elements_x", self.elements_x, "an integer in [2, 64]");
+        }
+        if !(2..=2000).contains(&self.elements_z) {
+            c.fail("fibers.elements_z", self.elements_z, "an integer in [2, 2000]");
+        }
+        if self.fine > 64 {
+            c.fail("fibers.fine", self.fine, "an integer in [0, 64]");
+        }
+        if self.max_steps == 0 {
+            c.fail("fibers.max_steps", self.max_steps, "at least 1");
+        }
+        if self.level <= 3 && (2..=64).contains(&self.elements_x) && self.fine <= 64 {
+            let derived = self.fibers_with_boundary();
+            if derived > limits::FIBERS {
+                c.fail(
+                    "fibers.fine",
+                    self.fine,
+                    format!(
+                        "at most {} fibers per direction; these options give {derived}",
+                        limits::FIBERS
+                    ),
+                );
+            } else if self.fibers != 9 && self.fibers != derived {
+                c.fail(
+                    "fibers.fibers",
+                    self.fibers,
+                    format!(
+                        "the parallel algorithm derives N = 2^level·(nBPXNew − 1)·(fine + 1) + 1 = \
+                         {derived} for these options; leave fibers at its default or set {derived}"
+                    ),
+                );
+            }
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct JobSpec {

@@ -39,13 +39,26 @@ pub enum JobError {
     TendonOverlap { name: &'static str, bottom: f64, top: f64, muscle: [f64; 2] },
     #[error("cannot write {path}: {source}")]
     Write { path: PathBuf, source: std::io::Error },
+    #[error(
+        "the parallel algorithm at level {level} needs {needed} MPI ranks (8^level), this world \
+         has {available}; run with mpirun -n {needed} or lower --level"
+    )]
+    TooFewRanks { needed: usize, available: usize, level: usize },
+    /// A collective job failed on one or more ranks (every rank returns the same list).
+    #[error(transparent)]
+    Ranks(#[from] RankErrors),
 }
 
 impl JobError {
     /// Whether the job failed because of its input (as opposed to the machine).
     pub fn is_user_error(&self) -> bool {
-        !matches!(self, JobError::Write { .. })
-            && !matches!(self, JobError::Stl(stl::StlError::Io { .. }))
+        match self {
+            JobError::Ranks(RankErrors(list)) => list.iter().all(|f| f.user),
+            _ => {
+                !matches!(self, JobError::Write { .. })
+                    && !matches!(self, JobError::Stl(stl::StlError::Io { .. }))
+            }
+        }
     }
 }
 
@@ -392,6 +405,7 @@ pub fn run_fibers(
         inverted_elements: r.mesh.quality.inverted_elements,
         traced: r.traced,
         reached_both_ends: r.reached_both_ends,
+        ..FiberReport::default()
         completed: r.completed,
         repaired: r.repaired,
         clamped_points: r.clamped,
@@ -399,6 +413,128 @@ pub fn run_fibers(
         laplace_unknowns: r.potential_info.unknowns,
         laplace_iterations: r.potential_info.iterations,
         laplace_residual: r.potential_info.residual,
+
+/// One rank's failure in a collective job: which rank, where, and what.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RankFailure {
+    pub rank: usize,
+    /// Recursion level of the parallel algorithm, if the failure happened inside one.
+    pub level: Option<usize>,
+    pub stage: String,
+    pub message: String,
+    /// Whether the input (not the machine) is at fault.
+    pub user: bool,
+}
+
+impl RankFailure {
+    /// Encodes the failure for [`crate::comm::agree`].
+    pub fn encode(&self) -> String {
+        let level = self.level.map_or(String::from("-"), |l| l.to_string());
+        format!("{}\u{1f}{}\u{1f}{}\u{1f}{}", self.user as u8, level, self.stage, self.message)
+    }
+
+    /// The inverse of [`RankFailure::encode`]; anything else becomes a system failure.
+    pub fn decode(rank: usize, s: &str) -> RankFailure {
+        let parts: Vec<&str> = s.splitn(4, '\u{1f}').collect();
+        match parts.as_slice() {
+            [u, l, stage, message] => RankFailure {
+                rank,
+                level: l.parse().ok(),
+                stage: stage.to_string(),
+                message: message.to_string(),
+                user: *u == "1",
+            },
+            _ => RankFailure {
+                rank,
+                level: None,
+                stage: "job".into(),
+                message: s.to_string(),
+                user: false,
+            },
+        }
+    }
+}
+
+impl std::fmt::Display for RankFailure {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "rank {}", self.rank)?;
+        if let Some(l) = self.level {
+            write!(f, ", level {l}")?;
+        }
+        write!(f, ", stage {}: {}", self.stage, self.message)
+    }
+}
+
+/// Why a collective job failed on some rank(s); every rank of the job returns the same list.
+#[derive(Debug, thiserror::Error)]
+#[error("{}", .0.iter().map(|f| f.to_string()).collect::<Vec<_>>().join("; "))]
+pub struct RankErrors(pub Vec<RankFailure>);
+
+/// Turns the result of [`crate::comm::agree`] over encoded [`RankFailure`]s into a job error.
+pub fn rank_errors(errors: Vec<(usize, String)>) -> JobError {
+    JobError::Ranks(RankErrors(
+        errors.into_iter().map(|(r, s)| RankFailure::decode(r, &s)).collect(),
+    ))
+}
+
+/// Runs a job collectively on all ranks of `comm` (every rank calls it with the same spec):
+/// mesh-only jobs and serial fiber jobs run on rank 0 (the others wait for its outcome);
+/// parallel fiber jobs run on the first 8^ℓ ranks (ranks beyond idle; fewer ranks than needed
+/// is the same error on every rank before any work). Every rank returns the same outcome
+/// kind: `Ok` everywhere, or `Err` everywhere with the same [`JobError::is_user_error`].
+/// Rank 0's list is the files written into `out` (the others return an empty list).
+pub fn run_job(
+    spec: &JobSpec,
+    base: &Path,
+    out: &Path,
+    progress: &dyn Progress,
+    comm: &dyn crate::comm::Comm,
+) -> Result<Vec<PathBuf>, JobError> {
+    use myomesh_proto::spec::FiberAlgorithm;
+    let parallel = spec.fibers.as_ref().is_some_and(|f| f.algorithm == FiberAlgorithm::Parallel);
+    if parallel {
+        let fspec = spec.fibers.as_ref().expect("parallel jobs have fibers");
+        let needed = fspec.ranks_needed();
+        if comm.size() < needed {
+            return Err(JobError::TooFewRanks {
+                needed,
+                available: comm.size(),
+                level: fspec.level,
+            });
+        }
+        return match comm.first(needed) {
+            Some(sub) => crate::parallel::run(spec, base, out, progress, sub.as_ref()),
+            None => Ok(Vec::new()),
+        };
+    }
+    // Rank 0 runs the job; the others learn its outcome.
+    let local = if comm.rank() == 0 {
+        let r = match &spec.fibers {
+            Some(_) => run_fibers(spec, base, out, progress).map(|o| o.files),
+            None => run(spec, base, out, progress).map(|o| o.files),
+        };
+        Some(r)
+    } else {
+        None
+    };
+    let mine = match &local {
+        Some(Err(e)) => Err(RankFailure {
+            rank: 0,
+            level: None,
+            stage: if spec.fibers.is_some() { "fibers" } else { "mesh" }.into(),
+            message: e.to_string(),
+            user: e.is_user_error(),
+        }
+        .encode()),
+        _ => Ok(()),
+    };
+    let agreed = crate::comm::agree(comm, mine);
+    match (local, agreed) {
+        (Some(r), _) => r,
+        (None, Ok(())) => Ok(Vec::new()),
+        (None, Err(errors)) => Err(rank_errors(errors)),
+    }
+}
         seconds: 0.0,
         stage_seconds,
         warnings,

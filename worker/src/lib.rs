@@ -39,6 +39,8 @@ pub mod quality;
 pub mod output;
 pub mod pipeline;
 pub mod fiber_pipeline;
+pub mod parallel;
+pub mod guard;
 pub mod job;
 pub mod pool;
 pub mod synth;

@@ -8,8 +8,8 @@
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 use myomesh_proto::spec::{
-    Domain, ElementOrder, FiberSpec, FlowBoundary, GradientSource, Integrator, JobSpec, MeshSpec,
-    MultipleLoops, Triangulation,
+    Domain, ElementOrder, FiberAlgorithm, FiberSpec, FlowBoundary, GradientSource, Integrator,
+    JobSpec, MeshSpec, MultipleLoops, Triangulation,
 };
 use myomesh_worker::job::{self, JobOutput};
 use myomesh_worker::progress::{Progress, Stage};
@@ -120,6 +120,24 @@ enum Command {
         #[command(flatten)]
         mesh: MeshArgs,
         /// Also run every combination with improvement.
+        /// Fiber algorithm: serial (Alg. 2) or parallel (Alg. 3, the recursive algorithm on
+        /// 8^level MPI ranks: `mpirun -n 8 myomesh-worker fibers --algorithm parallel --level 1 …`;
+        /// there N is derived from --level, --elements-x and --fine and --fibers must be left out
+        /// or equal it).
+        #[arg(long, default_value = "serial", value_parser = parse_algorithm)]
+        algorithm: FiberAlgorithm,
+        /// ℓ_max of the parallel algorithm (needs 8^ℓ ranks).
+        #[arg(long, default_value_t = 1)]
+        level: usize,
+        /// Parallel: elements per subdomain in x and y before the 2× refinement (nBPX = value + 1, odd).
+        #[arg(long, default_value_t = 4)]
+        elements_x: usize,
+        /// Parallel: elements per subdomain in z.
+        #[arg(long, default_value_t = 50)]
+        elements_z: usize,
+        /// Largest number of integration steps per streamline.
+        #[arg(long, default_value_t = 100_000)]
+        max_steps: usize,
         #[arg(long)]
         with_improve: bool,
         /// Time every combination this many times and report the fastest run.
@@ -387,6 +405,34 @@ fn parse_element(s: &str) -> Result<ElementOrder, String> {
         "q2" => Ok(ElementOrder::Q2),
         _ => Err(format!("{s:?}: use q1 or q2")),
     }
+fn parse_algorithm(s: &str) -> Result<FiberAlgorithm, String> {
+    match s {
+        "serial" => Ok(FiberAlgorithm::Serial),
+        "parallel" => Ok(FiberAlgorithm::Parallel),
+        _ => Err(format!("{s:?}: use serial or parallel")),
+    }
+}
+
+/// `fibers --algorithm parallel`: the MPI world (one rank without mpirun), the job collective
+/// on all ranks; rank 0 prints the summary.
+fn parallel_fibers(quiet: bool, spec: &mut JobSpec, out: &Path, display: &Display) -> Result<()> {
+    use myomesh_worker::comm::{self, Comm};
+    if let Some(f) = spec.fibers.as_mut() {
+        f.fibers = f.fibers_with_boundary();
+    }
+    spec.validate()?;
+    let world = comm::world();
+    let single = comm::SingleRank;
+    let comm: &dyn Comm = world.as_deref().unwrap_or(&single);
+    let files = job::run_job(spec, Path::new("."), out, display, comm)?;
+    if comm.rank() == 0 && !quiet {
+        for f in &files {
+            println!("wrote {}", f.display());
+        }
+    }
+    Ok(())
+}
+
 }
 
 fn parse_vec2(s: &str) -> Result<[f64; 2], String> {
@@ -543,6 +589,11 @@ fn run(cli: &Cli) -> Result<()> {
                 element: *element,
                 element_length: *element_length,
                 corner_stretch: *corner_stretch,
+            algorithm,
+            level,
+            elements_x,
+            elements_z,
+            max_steps,
                 ..FiberSpec::default()
             });
             let output = job::run_fibers(&spec, Path::new("."), out, &display)?;
@@ -558,8 +609,19 @@ fn run(cli: &Cli) -> Result<()> {
             std::fs::create_dir_all(out)
                 .with_context(|| format!("cannot create {}", out.display()))?;
             let csv = out.join("study.csv");
+                algorithm: *algorithm,
+                level: *level,
+                elements_x: *elements_x,
+                elements_z: *elements_z,
+                improve_mesh: !*no_improve,
+                max_steps: *max_steps,
             let svg = out.join("study.svg");
             myomesh_proto::atomic::write_file(&csv, study::csv(&rows).as_bytes())?;
+            checks::job(&spec, Path::new("."), Some(out))?;
+            if *algorithm == FiberAlgorithm::Parallel {
+                parallel_fibers(cli.quiet, &mut spec, out, &display)?;
+                return Ok(());
+            }
             myomesh_proto::atomic::write_file(&svg, study::svg(&rows).as_bytes())?;
             println!("{}", study::table(&rows));
             println!("wrote {} and {}", csv.display(), svg.display());

@@ -1,0 +1,440 @@
+//! One level on its ranks (reference §2.4 steps 01–04, 12): refine the border, mesh the
+//! subdomain by Alg. 1, gather the level's global mesh, solve the potential flow once for all
+//! subdomains, hand every rank its subdomain with ghost layers, then trace ([`super::streams`]).
+
+use super::border::{self, Border};
+use super::streams::{self, Local};
+use super::{Context, Counts, LevelReport, Place, checkpoint, tags};
+use crate::boundary::{self, BoundaryParams, BoundaryRing};
+use crate::comm::{Comm, ReduceOp, bytes_to_f64s, f64s_to_bytes};
+use crate::fibers::FiberGrid;
+use crate::geom::{Point2, Point3};
+use crate::job::JobError;
+use crate::laplace::{self, Boundary, Element, LaplaceParams, Potential};
+use crate::pipeline::{self, MeshParams, SliceImprove, SliceParams};
+use crate::progress::{Progress, Stage};
+use crate::rings::{self, RingParams};
+use crate::stack::HexMesh;
+use myomesh_proto::spec::{Domain, ElementOrder, FlowBoundary, Triangulation};
+use std::time::Instant;
+
+/// The level-0 border: rings at nBPZ heights over the z-range, 4(nBPX − 1) points each, all
+/// four faces on the surface (reference §2.3 step 2).
+pub fn initial_border(ctx: &Context) -> Result<Border, String> {
+    let n = ctx.spec.border_points_x();
+    let nz = 2 * ((ctx.spec.elements_z + 1) / 2) + 1;
+    let [zb, zt] = ctx.spec.z_range;
+    let (zmin, zmax) = ctx.surface.z_range();
+    if zb < zmin || zt > zmax {
+        return Err(format!(
+            "the z-range [{zb}, {zt}] is not inside the surface, which spans z ∈ [{zmin}, {zmax}]"
+        ));
+    }
+    let zs = rings::slice_heights(zb, zt, nz);
+    let params = RingParams { multiple_loops: ctx.mesh.multiple_loops };
+    let sliced = rings::slice(ctx.surface, &zs, &params).map_err(|e| e.to_string())?;
+    let ring_list: Vec<_> = sliced.into_iter().map(|s| s.ring).collect();
+    let per = 4 * (n - 1);
+    let bp = BoundaryParams {
+        points_per_ring: per,
+        start_x: ctx.mesh.start_x,
+        grid_corners: pipeline::grid_corner_points(Domain::Circle2, n, per),
+    };
+    let rings = boundary::sample(&ring_list, &bp).map_err(|e| e.to_string())?;
+    Ok(Border {
+        n,
+        z: rings.iter().map(|r| r.z).collect(),
+        rings: rings.into_iter().map(|r| r.points).collect(),
+        surface: [true; 4],
+    })
+}
+
+/// What one level produced on one rank.
+#[derive(Debug)]
+pub struct LevelOutcome {
+    pub report: LevelReport,
+    pub warnings: Vec<String>,
+    /// The children's borders (inner levels), child index x + 2y + 4z.
+    pub children: Vec<Border>,
+    /// The key fibers of this subdomain (last level): n × n fibers over the slab.
+    pub grid: FiberGrid,
+    /// The refined border the level meshed.
+    pub border: Border,
+}
+
+/// Runs level `place.level` on the ranks of `comm` (8^level ranks).
+pub fn run_level(
+    ctx: &Context,
+    comm: &dyn Comm,
+    progress: &dyn Progress,
+    place: Place,
+    parent: &Border,
+    final_level: bool,
+) -> Result<LevelOutcome, JobError> {
+    let lv = Some(place.level);
+    let mut laps: Vec<(String, f64)> = Vec::new();
+    let mut t = Instant::now();
+    let mut lap = |name: &str, t: &mut Instant| {
+        laps.push((format!("level {} {name}", place.level), t.elapsed().as_secs_f64()));
+        *t = Instant::now();
+    };
+    let root = comm.rank() == 0;
+
+    // 01 + 02: refine, mesh every slice.
+    if root {
+        progress.report(Stage::Slices, 0, comm.size());
+    }
+    let meshed = refine_and_mesh(ctx, place, parent);
+    let (border, sub) = checkpoint(comm, progress, lv, "mesh", meshed)?;
+    let (q, _) = crate::quality::evaluate(&sub);
+    if std::env::var("MYOMESH_DEBUG").is_ok() {
+        eprintln!(
+            "[debug] level {} rank {} subdomain mesh: min SJ {:.3}, {} inverted",
+            place.level, place.rank, q.min_scaled_jacobian, q.inverted_elements
+        );
+    }
+    let mut mq = [q.min_scaled_jacobian, q.inverted_elements as f64];
+    comm.all_reduce(&mut mq[..1], ReduceOp::Min);
+    comm.all_reduce(&mut mq[1..], ReduceOp::Sum);
+    if root {
+        progress.report(Stage::Slices, comm.size(), comm.size());
+    }
+    lap("mesh", &mut t);
+
+    // 03: the global mesh on rank 0, one Laplace solve.
+    if root {
+        progress.report(Stage::Laplace, 0, 1);
+    }
+    let global = gather_mesh(comm, place, &sub);
+    let solved = match &global {
+        Some(m) => solve(ctx, m).map(Some),
+        None => Ok(None),
+    };
+    let solved = solved.and_then(|p| ctx.injected(place.rank, place.level, "laplace").map(|_| p));
+    let potential = checkpoint(comm, progress, lv, "laplace", solved)?;
+    let info = potential.as_ref().map(|p| p.info).unwrap_or_default();
+    if root {
+        progress.report(Stage::Laplace, 1, 1);
+    }
+    lap("laplace", &mut t);
+
+    // 04: every rank's subdomain with ghost layers.
+    let local = distribute(ctx, comm, place, &sub, potential.as_ref());
+    let local = checkpoint(comm, progress, lv, "ghost layers", local)?;
+    lap("ghost layers", &mut t);
+
+    // 05–10: streamlines, sampling, borders, repairs.
+    let (grid, counts) =
+        streams::trace_level(ctx, comm, progress, place, &border, &sub, &local, final_level)?;
+    lap("trace", &mut t);
+    let mut total = counts.to_vec();
+    comm.all_reduce(&mut total, ReduceOp::Sum);
+    let total = Counts::from_vec(&total);
+    let mut warnings = Vec::new();
+    let repaired: f64 = total.repaired.iter().sum();
+    if root && repaired > 0.0 {
+        let msg = format!(
+            "level {}: {} of {} streamlines invalid; repaired {} from neighbours (#1), {} corners \
+             from the border (#2), {} along faces (#3), {} key fibers (#4)",
+            place.level,
+            total.invalid,
+            total.traced,
+            total.repaired[0],
+            total.repaired[1],
+            total.repaired[2],
+            total.repaired[3]
+        );
+        progress.warn(&msg);
+        warnings.push(msg);
+    }
+    let children = if final_level { Vec::new() } else { children(&grid, &border) };
+    Ok(LevelOutcome {
+        report: LevelReport {
+            level: place.level,
+            ranks: comm.size(),
+            stage_seconds: laps,
+            counts: total,
+            min_scaled_jacobian: mq[0],
+            inverted_elements: mq[1] as usize,
+            laplace_unknowns: info.unknowns,
+            laplace_iterations: info.iterations,
+            laplace_residual: info.residual,
+        },
+        warnings,
+        children,
+        grid,
+        border,
+    })
+}
+
+/// Steps 01 and 02 on one rank: the refined border and the subdomain mesh (nBPXNew² × nBPZ).
+fn refine_and_mesh(
+    ctx: &Context,
+    place: Place,
+    parent: &Border,
+) -> Result<(Border, HexMesh), String> {
+    let mut err = None;
+    let border = parent.refined(&mut |_, z, p| match ctx.section(z) {
+        Ok(poly) => border::project_on_polygon(&poly, p).0,
+        Err(e) => {
+            err = Some(e);
+            p
+        }
+    });
+    if let Some(e) = err {
+        return Err(e);
+    }
+    ctx.injected(place.rank, place.level, "mesh")?;
+    let params = MeshParams::default();
+    let improve = if ctx.spec.improve_mesh {
+        SliceImprove::Improve(params.improve.clone())
+    } else if ctx.mesh.untangle {
+        SliceImprove::Untangle(params.improve.clone())
+    } else {
+        SliceImprove::None
+    };
+    let sp = SliceParams {
+        method: ctx.mesh.triangulation,
+        domain: ctx.mesh.domain,
+        n: border.n,
+        improve,
+        params: &params,
+    };
+    let mut grids = Vec::with_capacity(border.z.len());
+    for (k, (ring, &z)) in border.rings.iter().zip(&border.z).enumerate() {
+        let br = BoundaryRing { index: k, z, points: ring.clone() };
+        // A subdomain slice need not be star-shaped: where the centre fan does not exist, the
+        // constrained Delaunay triangulation takes over for that slice.
+        let g = match pipeline::mesh_slice(&br, &sp) {
+            Ok(g) => g,
+            Err(e) if sp.method == Triangulation::Fan => {
+                if std::env::var("MYOMESH_DEBUG").is_ok() {
+                    eprintln!(
+                        "[debug] level {} rank {} slice {k}: cdt fallback",
+                        place.level, place.rank
+                    );
+                }
+                let cdt = SliceParams { method: Triangulation::Cdt, ..sp.clone() };
+                pipeline::mesh_slice(&br, &cdt).map_err(|e2| format!("{e}; with cdt: {e2}"))?
+            }
+            Err(e) => return Err(e.to_string()),
+        };
+        grids.push(g.points);
+    }
+    if std::env::var("MYOMESH_DEBUG").is_ok() {
+        let n = border.n;
+        for (k, g) in grids.iter().enumerate() {
+            for j in 0..n - 1 {
+                for i in 0..n - 1 {
+                    let c = [
+                        g[j * n + i],
+                        g[j * n + i + 1],
+                        g[(j + 1) * n + i + 1],
+                        g[(j + 1) * n + i],
+                    ];
+                    for a in 0..4 {
+                        let (p, q, r) = (c[(a + 3) % 4], c[a], c[(a + 1) % 4]);
+                        let cr = (r - q).x * (p - q).y - (r - q).y * (p - q).x;
+                        if cr <= 0.0 {
+                            eprintln!(
+                                "[debug] level {} rank {} slice {k} quad ({i},{j}) corner {a} cross {cr:.3e}",
+                                place.level, place.rank
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    }
+    let mesh = HexMesh::from_slices(border.n, &grids, &border.z).map_err(|e| e.to_string())?;
+    Ok((border, mesh))
+}
+
+/// Step 02 (partition): rank 0 receives every subdomain mesh and stacks the level's global
+/// mesh, R·(n − 1) + 1 nodes per lateral direction, R·(nz − 1) + 1 in z. Collective.
+fn gather_mesh(comm: &dyn Comm, place: Place, sub: &HexMesh) -> Option<HexMesh> {
+    let flat = |m: &HexMesh| -> Vec<f64> { m.nodes.iter().flat_map(|p| [p.x, p.y, p.z]).collect() };
+    if comm.rank() != 0 {
+        comm.send(0, tags::MESH, &f64s_to_bytes(&flat(sub)));
+        return None;
+    }
+    let (n, nz, r) = (sub.nx, sub.nz, place.r);
+    let (g, gz) = (r * (n - 1) + 1, r * (nz - 1) + 1);
+    let mut nodes = vec![Point3::origin(); g * g * gz];
+    for q in 0..comm.size() {
+        let data = if q == 0 { flat(sub) } else { bytes_to_f64s(&comm.recv(q, tags::MESH)) };
+        let pq = Place::new(place.level, q);
+        let (ox, oy, oz) = (pq.x * (n - 1), pq.y * (n - 1), pq.z * (nz - 1));
+        for k in 0..nz {
+            for j in 0..n {
+                for i in 0..n {
+                    let s = 3 * ((k * n + j) * n + i);
+                    nodes[((oz + k) * g + oy + j) * g + ox + i] =
+                        Point3::new(data[s], data[s + 1], data[s + 2]);
+                }
+            }
+        }
+    }
+    Some(HexMesh { nx: g, ny: g, nz: gz, nodes })
+}
+
+fn laplace_params(ctx: &Context) -> LaplaceParams {
+    LaplaceParams {
+        element: match ctx.spec.element {
+            ElementOrder::Q1 => Element::Q1,
+            ElementOrder::Q2 => Element::Q2,
+        },
+        boundary: match ctx.spec.boundary {
+            FlowBoundary::Dirichlet => Boundary::Dirichlet,
+            FlowBoundary::Neumann => Boundary::Neumann,
+        },
+        refinement: ctx.spec.refinement,
+        ..LaplaceParams::default()
+    }
+}
+
+fn solve(ctx: &Context, mesh: &HexMesh) -> Result<Potential, String> {
+    laplace::solve(mesh, &laplace_params(ctx)).map_err(|e| e.to_string())
+}
+
+/// Ghost layer width in refined elements: half a subdomain towards every lateral neighbour
+/// (the original: 2r elements), so streamlines on and near the subdomain faces stay inside.
+fn ghost(ctx: &Context, n: usize) -> usize {
+    ctx.spec.refinement.max(1) * (n - 1) / 2
+}
+
+/// Refined node index ranges [lo, hi] of subdomain `q`'s block with ghost layers.
+fn block(ctx: &Context, place: Place, q: usize, n: usize, nz: usize) -> [[usize; 2]; 3] {
+    let r = ctx.spec.refinement.max(1);
+    let pq = Place::new(place.level, q);
+    let g = ghost(ctx, n);
+    let last = place.r * (n - 1) * r;
+    let lat = |c: usize| {
+        let lo = c * (n - 1) * r;
+        [lo.saturating_sub(g), (lo + (n - 1) * r + g).min(last)]
+    };
+    [lat(pq.x), lat(pq.y), [pq.z * (nz - 1) * r, (pq.z + 1) * (nz - 1) * r]]
+}
+
+/// Step 04: rank 0 sends every rank its block of the refined mesh and the solution (node
+/// positions and values; the gradient is recomputed locally from them). Collective.
+fn distribute(
+    ctx: &Context,
+    comm: &dyn Comm,
+    place: Place,
+    sub: &HexMesh,
+    potential: Option<&Potential>,
+) -> Result<Local, String> {
+    let (n, nz) = (sub.nx, sub.nz);
+    let element = laplace_params(ctx).element;
+    let cut = |p: &Potential, q: usize| -> Vec<f64> {
+        let [bx, by, bz] = block(ctx, place, q, n, nz);
+        let m = &p.mesh;
+        let mut v = Vec::new();
+        for k in bz[0]..=bz[1] {
+            for j in by[0]..=by[1] {
+                for i in bx[0]..=bx[1] {
+                    let idx = m.index(i, j, k);
+                    let x = m.nodes[idx];
+                    v.extend([x.x, x.y, x.z, p.values[idx]]);
+                }
+            }
+        }
+        v
+    };
+    let mine = match potential {
+        Some(p) => {
+            for q in 1..comm.size() {
+                comm.send(q, tags::FIELD, &f64s_to_bytes(&cut(p, q)));
+            }
+            cut(p, 0)
+        }
+        None => bytes_to_f64s(&comm.recv(0, tags::FIELD)),
+    };
+    let [bx, by, bz] = block(ctx, place, place.rank, n, nz);
+    let dims = [bx[1] - bx[0] + 1, by[1] - by[0] + 1, bz[1] - bz[0] + 1];
+    if mine.len() != 4 * dims[0] * dims[1] * dims[2] {
+        return Err(format!("field block of {} values for {dims:?} nodes", mine.len()));
+    }
+    let nodes = mine.chunks_exact(4).map(|c| Point3::new(c[0], c[1], c[2])).collect();
+    let values = mine.chunks_exact(4).map(|c| c[3]).collect();
+    let mesh = HexMesh { nx: dims[0], ny: dims[1], nz: dims[2], nodes };
+    Ok(Local {
+        potential: Potential { mesh, element, values, info: Default::default() },
+        offset: [bx[0], by[0], bz[0]],
+    })
+}
+
+/// Step 08: the borders of the 8 children from the subdomain's n × n grid of sampled
+/// streamlines (2·nz − 1 levels): child (cx, cy, cz) takes grid nodes
+/// [c·(nBPX − 1), c·(nBPX − 1) + nBPX) per lateral direction and levels [cz·(nz − 1), …].
+fn children(grid: &FiberGrid, parent: &Border) -> Vec<Border> {
+    let n = grid.nx;
+    let h = (n - 1) / 2;
+    let nz = parent.z.len();
+    let mut out = Vec::with_capacity(8);
+    for c in 0..8 {
+        let (cx, cy, cz) = (c % 2, (c / 2) % 2, c / 4);
+        let cn = h + 1;
+        let mut rings = Vec::with_capacity(nz);
+        let mut z = Vec::with_capacity(nz);
+        for kk in 0..nz {
+            let s = cz * (nz - 1) + kk;
+            let ring: Vec<Point2> = (0..4 * (cn - 1))
+                .map(|b| {
+                    let (i, j) = border::ring_node(cn, b);
+                    let p = grid.fiber(cx * h + i, cy * h + j)[s];
+                    Point2::new(p.x, p.y)
+                })
+                .collect();
+            z.push(grid.fiber(0, 0)[s].z);
+            rings.push(ring);
+        }
+        let surface = [
+            cx == 0 && parent.surface[0],
+            cx == 1 && parent.surface[1],
+            cy == 0 && parent.surface[2],
+            cy == 1 && parent.surface[3],
+        ];
+        out.push(Border { n: cn, z, rings, surface });
+    }
+    out
+}
+
+/// Step 12: parents of level `l` send child c to rank (2x + c%2, 2y + (c/2)%2, 2z + c/4) of
+/// level l + 1; every rank of level l + 1 receives its border. Collective on `comm`.
+pub fn send_children(
+    comm: &dyn Comm,
+    l: usize,
+    children: Option<Vec<Border>>,
+) -> Result<Option<Border>, String> {
+    let me = comm.rank();
+    let next = Place::new(l + 1, me);
+    let mut own = None;
+    let mut outgoing = Vec::new();
+    if let Some(ch) = children {
+        let p = Place::new(l, me);
+        for (c, b) in ch.into_iter().enumerate() {
+            let to = next.rank_of(2 * p.x + c % 2, 2 * p.y + (c / 2) % 2, 2 * p.z + c / 4);
+            if to == me {
+                own = Some(b);
+            } else {
+                outgoing.push((to, b.to_bytes()));
+            }
+        }
+    }
+    let receives = me < 8usize.pow(l as u32 + 1);
+    let parent = Place::new(l, 0).rank_of(next.x / 2, next.y / 2, next.z / 2);
+    let from: Vec<usize> = if receives && parent != me { vec![parent] } else { Vec::new() };
+    if outgoing.is_empty() && from.is_empty() {
+        return Ok(own.filter(|_| receives));
+    }
+    let got = comm.exchange(tags::BORDERS, &outgoing, &from);
+    if let Some(bytes) = got.first() {
+        own = Some(
+            Border::from_bytes(bytes)
+                .ok_or_else(|| format!("malformed border message from rank {parent}"))?,
+        );
+    }
+    Ok(own.filter(|_| receives))
+}

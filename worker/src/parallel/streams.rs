@@ -1,0 +1,511 @@
+//! Steps 05–10 of one level (reference §2.4): seeds on the subdomain's grid nodes, streamlines
+//! traced as a pipeline across the z ranks from the vertical centre outwards, sampling at
+//! 2·nBPZ − 1 equidistant heights of the slab, surface nodes from ring sections, and the repair
+//! mechanisms #1–#4 [seed 1.5.4–1.5.5].
+
+use super::border::{self, Border};
+use super::{Context, Counts, Place, checkpoint, tags};
+use crate::comm::{Comm, bytes_to_f64s, f64s_to_bytes};
+use crate::fibers::{self, FiberGrid, SampleParams};
+use crate::geom::{Point2, Point3};
+use crate::job::JobError;
+use crate::laplace::{self, Element, Potential};
+use crate::progress::{Progress, Stage};
+use crate::stack::HexMesh;
+use crate::trace::{
+    self, EndPlanes, GradientField, NodalGradientField, Order, SolutionGradient, TraceParams,
+};
+use myomesh_proto::spec::{GradientSource, Integrator};
+
+/// This rank's block of the level's (refined) mesh and potential: its subdomain with ghost
+/// layers. `offset` is the block's first node in the refined global grid.
+#[derive(Debug)]
+pub struct Local {
+    pub potential: Potential,
+    pub offset: [usize; 3],
+}
+
+/// Whether grid node (i, j) of an n × n subdomain grid lies on a surface face.
+fn on_surface(b: &Border, i: usize, j: usize) -> bool {
+    let m = b.n - 1;
+    (i == 0 && b.surface[0])
+        || (i == m && b.surface[1])
+        || (j == 0 && b.surface[2])
+        || (j == m && b.surface[3])
+}
+
+/// Whether node (i, j) is a seed: every node at the last level, else the faces, the plus sign
+/// and the corner lines (reference §2.4 step 05; our lines run through the whole grid).
+fn is_seed(n: usize, i: usize, j: usize, final_level: bool) -> bool {
+    let (m, h) = (n - 1, (n - 1) / 2);
+    let diagonal = |a: usize| a == 1 || a == 2 || a + 1 == m || a + 2 == m;
+    final_level
+        || i == 0
+        || i == m
+        || i == h
+        || j == 0
+        || j == m
+        || j == h
+        || (diagonal(i) && diagonal(j) && (i == j || i + j == m))
+}
+
+/// The heights of the 2·nz − 1 sample levels of a slab (as `fibers::sample_equidistant_z`).
+pub fn sample_heights(b: &Border) -> Vec<f64> {
+    let (zb, zt) = (b.z[0], b.z[b.z.len() - 1]);
+    let ns = 2 * b.z.len() - 1;
+    (0..ns)
+        .map(|s| if s + 1 == ns { zt } else { zb + (zt - zb) * s as f64 / (ns - 1) as f64 })
+        .collect()
+}
+
+/// Step 09: the nodes of every surface face at every sample level, equidistant in arc length
+/// on the surface's cross-section between the face's end points (ring sections). A corner
+/// where two surface faces meet (a muscle corner) sits where the diagonal streamline through
+/// (1, 1) continued outwards meets the surface, and moves to the nearby section vertex that
+/// makes its turn most convex where it would be reflex (a reflex turn folds the corner quad
+/// whatever the interior nodes do).
+fn fill_surface(ctx: &Context, b: &Border, grid: &mut FiberGrid, zs: &[f64]) -> Result<(), String> {
+    let n = b.n;
+    let m = n - 1;
+    let corners = [(0, 0), (m, 0), (m, m), (0, m)];
+    // Faces in ring order: corner c → corner c + 1, and the node of point q along it.
+    let faces = [2usize, 1, 3, 0];
+    let node = |f: usize, q: usize| match f {
+        0 => (q, 0),
+        1 => (m, q),
+        2 => (m - q, m),
+        _ => (0, m - q),
+    };
+    let surface_face = |f: usize| b.surface[faces[f]];
+    let mut lines: Vec<Vec<Point3>> = vec![Vec::new(); n * n];
+    for (s, &z) in zs.iter().enumerate() {
+        if !(0..4).any(surface_face) {
+            break;
+        }
+        let poly = ctx.section(z)?;
+        let mut pts: Vec<Point2> =
+            corners.iter().map(|&c| end_point(b, grid, &poly, c, s)).collect();
+        let sections = |pts: &[Point2]| -> Vec<Option<Vec<Point2>>> {
+            (0..4)
+                .map(|f| {
+                    surface_face(f)
+                        .then(|| border::ring_section(&poly, pts[f], pts[(f + 1) % 4], n))
+                })
+                .collect()
+        };
+        let mut secs = sections(&pts);
+        for c in 0..4 {
+            let (fin, fout) = ((c + 3) % 4, c);
+            if !(surface_face(fin) && surface_face(fout)) {
+                continue;
+            }
+            let turn = |secs: &[Option<Vec<Point2>>], p: Point2| {
+                let a = secs[fin].as_ref().map(|v| v[n - 2]).unwrap_or(p);
+                let e = secs[fout].as_ref().map(|v| v[1]).unwrap_or(p);
+                let (u, w) = ((p - a).normalize(), (e - p).normalize());
+                (u.x * w.y - u.y * w.x, (e - a).norm())
+            };
+            let (here, reach) = turn(&secs, pts[c]);
+            if here > 0.05 {
+                continue;
+            }
+            let mut best = (here, pts[c]);
+            for &v in poly.iter().filter(|v| (*v - pts[c]).norm() <= reach) {
+                let mut trial = pts.clone();
+                trial[c] = v;
+                let t = turn(&sections(&trial), v).0;
+                if t > best.0 {
+                    best = (t, v);
+                }
+            }
+            pts[c] = best.1;
+            secs = sections(&pts);
+        }
+        for (f, sec) in secs.iter().enumerate() {
+            let Some(sec) = sec else { continue };
+            for (q, p) in sec.iter().enumerate() {
+                let (i, j) = node(f, q);
+                let line = &mut lines[j * n + i];
+                if line.len() == s {
+                    line.push(Point3::new(p.x, p.y, z));
+                }
+            }
+        }
+    }
+    for (f, line) in lines.iter().enumerate() {
+        if line.len() == zs.len() {
+            grid.set(f % n, f / n, line);
+        }
+    }
+    Ok(())
+}
+
+/// End point of a surface face at corner `c` and sample level `s`: where the corner is a
+/// T-junction (the other face there is an interior face between subdomains) the interior
+/// face's streamline, continued in the direction of its last two nodes, meets the surface —
+/// so the face between subdomains reaches the surface in its own direction and the quads at
+/// the junction do not fold; otherwise (or if those streamlines are invalid) the border's
+/// corner point.
+fn end_point(b: &Border, grid: &FiberGrid, poly: &[Point2], c: (usize, usize), s: usize) -> Point2 {
+    let m = b.n - 1;
+    let fallback = {
+        let p = b.node_at_sample(c.0, c.1, s);
+        Point2::new(p.x, p.y)
+    };
+    let face_i = if c.0 == 0 { 0 } else { 1 }; // the face with i fixed at this corner
+    let face_j = if c.1 == 0 { 2 } else { 3 }; // the face with j fixed
+    // Step towards the interior along the interior face.
+    let (si, sj) = (if c.0 == 0 { 1 } else { -1 }, if c.1 == 0 { 1 } else { -1 });
+    let step: (isize, isize) = match (b.surface[face_i], b.surface[face_j]) {
+        (false, true) => (0, sj),
+        (true, false) => (si, 0),
+        (true, true) => (si, sj),
+        _ => return fallback,
+    };
+    let at =
+        |q: isize| ((c.0 as isize + q * step.0) as usize, (c.1 as isize + q * step.1) as usize);
+    let (n1, n2) = (at(1), at(2));
+    if m < 2 || !grid.valid[n1.1 * grid.nx + n1.0] || !grid.valid[n2.1 * grid.nx + n2.0] {
+        return fallback;
+    }
+    let (p1, p2) = (grid.fiber(n1.0, n1.1)[s], grid.fiber(n2.0, n2.1)[s]);
+    let (p1, p2) = (Point2::new(p1.x, p1.y), Point2::new(p2.x, p2.y));
+    if !crate::geom::point_in_polygon(p1, poly) {
+        return fallback;
+    }
+    ray_exit(poly, p1, p1 - p2).unwrap_or(fallback)
+}
+
+/// The first point where the ray from `p` (inside `poly`) in direction `d` leaves the polygon.
+fn ray_exit(poly: &[Point2], p: Point2, d: crate::geom::Vector2) -> Option<Point2> {
+    let cross = |a: crate::geom::Vector2, b: crate::geom::Vector2| a.x * b.y - a.y * b.x;
+    let mut best: Option<f64> = None;
+    for e in 0..poly.len() {
+        let (u, v) = (poly[e], poly[(e + 1) % poly.len()]);
+        let w = v - u;
+        let den = cross(d, w);
+        if den.abs() < 1e-300 {
+            continue;
+        }
+        let t = cross(u - p, w) / den;
+        let r = cross(u - p, d) / den;
+        if t > 0.0 && (0.0..=1.0).contains(&r) && best.is_none_or(|b| t < b) {
+            best = Some(t);
+        }
+    }
+    best.map(|t| p + d * t)
+}
+
+/// Repairs #2 (corners from the border) and #3 (runs of invalid streamlines along the faces
+/// and centre lines, interpolated between the valid ends by index distance); #4 (the key-fiber
+/// repair over the whole grid) at the last level. Returns the counts of #2, #3, #4.
+fn repair(b: &Border, grid: &mut FiberGrid, final_level: bool) -> [usize; 3] {
+    let n = grid.nx;
+    let (m, h) = (n - 1, (n - 1) / 2);
+    let ns = grid.n_points;
+    let mut counts = [0; 3];
+    for (i, j) in [(0, 0), (m, 0), (0, m), (m, m)] {
+        if !grid.valid[j * n + i] {
+            let f: Vec<Point3> = (0..ns).map(|s| b.node_at_sample(i, j, s)).collect();
+            grid.set(i, j, &f);
+            counts[0] += 1;
+        }
+    }
+    let mut line = |grid: &mut FiberGrid, nodes: Vec<(usize, usize)>| {
+        let valid: Vec<usize> =
+            (0..nodes.len()).filter(|&q| grid.valid[nodes[q].1 * n + nodes[q].0]).collect();
+        for w in valid.windows(2) {
+            let (a, e) = (w[0], w[1]);
+            for q in a + 1..e {
+                let t = (q - a) as f64 / (e - a) as f64;
+                let (pa, pe) = (
+                    grid.fiber(nodes[a].0, nodes[a].1).to_vec(),
+                    grid.fiber(nodes[e].0, nodes[e].1).to_vec(),
+                );
+                let f: Vec<Point3> = pa
+                    .iter()
+                    .zip(&pe)
+                    .map(|(p, r)| {
+                        let mut x = Point3::from(p.coords * (1.0 - t) + r.coords * t);
+                        x.z = p.z;
+                        x
+                    })
+                    .collect();
+                grid.set(nodes[q].0, nodes[q].1, &f);
+                counts[1] += 1;
+            }
+        }
+    };
+    for c in [0, m] {
+        line(grid, (0..n).map(|j| (c, j)).collect());
+        line(grid, (0..n).map(|i| (i, c)).collect());
+    }
+    line(grid, (0..n).map(|j| (h, j)).collect());
+    line(grid, (0..n).map(|i| (i, h)).collect());
+    if final_level {
+        let before = grid.valid_count();
+        fibers::repair(grid);
+        counts[2] = grid.valid_count() - before;
+    }
+    counts
+}
+
+/// Fibers of `nodes` as a message: per node a validity flag and its points.
+fn pack(grid: &FiberGrid, nodes: &[(usize, usize)], levels: std::ops::Range<usize>) -> Vec<u8> {
+    let mut v = Vec::new();
+    for &(i, j) in nodes {
+        v.push(if grid.valid[j * grid.nx + i] { 1.0 } else { 0.0 });
+        for p in &grid.fiber(i, j)[levels.clone()] {
+            v.extend([p.x, p.y, p.z]);
+        }
+    }
+    f64s_to_bytes(&v)
+}
+
+/// The inverse of [`pack`]: per node `Some(points)` if valid.
+fn unpack(bytes: &[u8], count: usize, levels: usize) -> Result<Vec<Option<Vec<Point3>>>, String> {
+    let v = bytes_to_f64s(bytes);
+    let per = 1 + 3 * levels;
+    if v.len() != count * per {
+        return Err(format!("malformed streamline message: {} values for {count} fibers", v.len()));
+    }
+    Ok(v.chunks_exact(per)
+        .map(|c| {
+            (c[0] == 1.0)
+                .then(|| c[1..].chunks_exact(3).map(|p| Point3::new(p[0], p[1], p[2])).collect())
+        })
+        .collect())
+}
+
+/// Repair #1 (reference §2.8-1, `communicateEdgeStreamlines`): streamlines on a face between
+/// two ranks are traced by both; the lower rank's copy (after its repairs) replaces the upper
+/// one's, so both children meshes share the same border nodes; in x, then in y (which also
+/// settles the nodes shared by four subdomains). Only the ranks of one pipeline stage call it.
+fn exchange_faces(comm: &dyn Comm, place: Place, grid: &mut FiberGrid) -> Result<usize, String> {
+    let n = grid.nx;
+    let ns = grid.n_points;
+    let mut replaced = 0;
+    for axis in 0..2 {
+        let (c, tag) =
+            if axis == 0 { (place.x, tags::LATERAL_X) } else { (place.y, tags::LATERAL_Y) };
+        let node = |q: usize, at: usize| if axis == 0 { (at, q) } else { (q, at) };
+        let neighbour = |d: isize| {
+            let mut p = [place.x as isize, place.y as isize];
+            p[axis] += d;
+            place.rank_of(p[0] as usize, p[1] as usize, place.z)
+        };
+        let mut outgoing = Vec::new();
+        if c + 1 < place.r {
+            let nodes: Vec<_> = (0..n).map(|q| node(q, n - 1)).collect();
+            outgoing.push((neighbour(1), pack(grid, &nodes, 0..ns)));
+        }
+        let from: Vec<usize> = if c > 0 { vec![neighbour(-1)] } else { Vec::new() };
+        if outgoing.is_empty() && from.is_empty() {
+            continue;
+        }
+        let got = comm.exchange(tag, &outgoing, &from);
+        if let Some(bytes) = got.first() {
+            for (q, f) in unpack(bytes, n, ns)?.into_iter().enumerate() {
+                if let Some(f) = f {
+                    let (i, j) = node(q, 0);
+                    if !grid.valid[j * n + i] {
+                        replaced += 1;
+                    }
+                    grid.set(i, j, &f);
+                }
+            }
+        }
+    }
+    Ok(replaced)
+}
+
+fn field<'a>(ctx: &Context, p: &'a Potential) -> Result<Box<dyn GradientField + 'a>, String> {
+    let order = match p.element {
+        Element::Q1 => Order::Q1,
+        Element::Q2 => Order::Q2,
+    };
+    Ok(match ctx.spec.gradient {
+        GradientSource::Solution => Box::new(
+            SolutionGradient::new(&p.mesh, order, p.values.clone()).map_err(|e| e.to_string())?,
+        ),
+        GradientSource::Field => Box::new(
+            NodalGradientField::new(&p.mesh, order, laplace::nodal_gradient(p))
+                .map_err(|e| e.to_string())?,
+        ),
+    })
+}
+
+/// Traces, samples, fills and repairs the subdomain's grid (steps 05–10) in pipeline stages:
+/// with one z rank both directions from the middle level; otherwise rank z = R/2 upwards from
+/// its bottom and z = R/2 − 1 downwards from its top first, then each further rank from the
+/// end points of the previous one. Collective on `comm` (every rank calls it).
+pub fn trace_level(
+    ctx: &Context,
+    comm: &dyn Comm,
+    progress: &dyn Progress,
+    place: Place,
+    b: &Border,
+    sub: &HexMesh,
+    local: &Local,
+    final_level: bool,
+) -> Result<(FiberGrid, Counts), JobError> {
+    let lv = Some(place.level);
+    let n = b.n;
+    let nz = b.z.len();
+    let zs = sample_heights(b);
+    let ns = zs.len();
+    let (zb, zt) = (zs[0], zs[ns - 1]);
+    let mut grid = FiberGrid::new(n, n, ns);
+    let mut counts = Counts::default();
+    let half = place.r / 2;
+    let (stages, my_stage, seed_level, up) = if place.r == 1 {
+        (1, 0, (nz - 1) / 2, true)
+    } else if place.z >= half {
+        (half, place.z - half, 0, true)
+    } else {
+        (half, half - 1 - place.z, nz - 1, false)
+    };
+    let mut received: Option<Vec<Option<Vec<Point3>>>> = None;
+    let all_nodes: Vec<(usize, usize)> = (0..n).flat_map(|j| (0..n).map(move |i| (i, j))).collect();
+    for stage in 0..stages {
+        let work = if stage == my_stage {
+            trace_stage(
+                ctx,
+                place,
+                b,
+                sub,
+                local,
+                final_level,
+                &zs,
+                seed_level,
+                received.take(),
+                &mut grid,
+                &mut counts,
+            )
+        } else {
+            Ok(())
+        };
+        checkpoint(comm, progress, lv, "trace", work)?;
+        if comm.rank() == 0 {
+            progress.report(Stage::Trace, stage + 1, stages);
+        }
+        let lateral = if stage == my_stage {
+            exchange_faces(comm, place, &mut grid).map(|r| counts.repaired[0] += r as f64)
+        } else {
+            Ok(())
+        };
+        checkpoint(comm, progress, lv, "exchange faces", lateral)?;
+        if stages == 1 {
+            break;
+        }
+        // Pipeline: the end points go to the next rank in tracing direction.
+        let mut outgoing = Vec::new();
+        let mut from = Vec::new();
+        if stage == my_stage {
+            let next = if up {
+                (place.z + 1 < place.r).then(|| place.z + 1)
+            } else {
+                place.z.checked_sub(1)
+            };
+            if let Some(z) = next {
+                let s = if up { ns - 1 } else { 0 };
+                outgoing
+                    .push((place.rank_of(place.x, place.y, z), pack(&grid, &all_nodes, s..s + 1)));
+            }
+        }
+        if stage + 1 == my_stage {
+            let prev = if up { place.z - 1 } else { place.z + 1 };
+            from.push(place.rank_of(place.x, place.y, prev));
+        }
+        let mut got = Ok(());
+        if !(outgoing.is_empty() && from.is_empty()) {
+            let msgs = comm.exchange(tags::SEEDS, &outgoing, &from);
+            if let Some(bytes) = msgs.first() {
+                match unpack(bytes, n * n, 1) {
+                    Ok(v) => {
+                        received = Some(v.into_iter().map(|f| f.map(|p| p.to_vec())).collect())
+                    }
+                    Err(e) => got = Err(e),
+                }
+            }
+        }
+        checkpoint(comm, progress, lv, "pipeline", got)?;
+    }
+    let _ = (zb, zt);
+    Ok((grid, counts))
+}
+
+/// One rank's work in its pipeline stage.
+fn trace_stage(
+    ctx: &Context,
+    place: Place,
+    b: &Border,
+    sub: &HexMesh,
+    local: &Local,
+    final_level: bool,
+    zs: &[f64],
+    seed_level: usize,
+    received: Option<Vec<Option<Vec<Point3>>>>,
+    grid: &mut FiberGrid,
+    counts: &mut Counts,
+) -> Result<(), String> {
+    ctx.injected(place.rank, place.level, "trace")?;
+    let n = b.n;
+    let ns = zs.len();
+    let (zb, zt) = (zs[0], zs[ns - 1]);
+    let nodes: Vec<(usize, usize)> = (0..n)
+        .flat_map(|j| (0..n).map(move |i| (i, j)))
+        .filter(|&(i, j)| is_seed(n, i, j, final_level) && !on_surface(b, i, j))
+        .collect();
+    let seeds: Vec<Point3> = nodes
+        .iter()
+        .map(|&(i, j)| {
+            received
+                .as_ref()
+                .and_then(|r| r[j * n + i].as_ref().map(|p| p[0]))
+                .unwrap_or_else(|| sub.node(i, j, seed_level))
+        })
+        .collect();
+    if !seeds.is_empty() {
+        let f = field(ctx, &local.potential)?;
+        let params = TraceParams {
+            integrator: match ctx.spec.integrator {
+                Integrator::Euler => trace::Integrator::Euler,
+                Integrator::Rk4 => trace::Integrator::Rk4,
+                Integrator::Rk45 => trace::Integrator::Rk45,
+            },
+            adaptive: trace::AdaptiveParams::for_element_length(ctx.spec.element_length),
+            step: ctx.spec.step,
+            max_steps: ctx.spec.max_steps,
+            planes: Some(EndPlanes { z_bottom: zb, z_top: zt }),
+            threads: 1,
+            ..TraceParams::default()
+        };
+        let lines = trace::trace(f.as_ref(), &seeds, &params).map_err(|e| e.to_string())?;
+        counts.traced += seeds.len() as f64;
+        counts.global_searches += lines.stats.global_searches as f64;
+        let sp = SampleParams::default();
+        for (&(i, j), line) in nodes.iter().zip(&lines.lines) {
+            match fibers::sample_equidistant_z(&line.points, zb, zt, ns, &sp) {
+                Some(f) => {
+                    grid.set(i, j, &f);
+                    counts.reached += 1.0;
+                }
+                None => counts.invalid += 1.0,
+            }
+        }
+    }
+    fill_surface(ctx, b, grid, zs)?;
+    let r = repair(b, grid, final_level);
+    counts.repaired[1] += r[0] as f64;
+    counts.repaired[2] += r[1] as f64;
+    counts.repaired[3] += r[2] as f64;
+    if final_level {
+        let bad = grid.valid.iter().filter(|v| !**v).count();
+        counts.unrepaired += bad as f64;
+        if bad > 0 {
+            return Err(format!("{bad} of {} key fibers stayed invalid after repair", n * n));
+        }
+    }
+    Ok(())
+}
