@@ -21,6 +21,10 @@ pub mod spec;
 pub mod quality;
 pub mod atomic;
 pub mod estimate;
+pub mod toolbox;
+pub mod volume;
+pub mod msh;
+pub mod inp;
 pub mod api;
 #[cfg(test)]
 mod test_support;

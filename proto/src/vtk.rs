@@ -15,6 +15,7 @@ use std::io::{self, Write};
 use std::path::Path;
 
 use crate::atomic::AtomicFile;
+use crate::volume::{HexOrder, VolumeMesh};
 
 /// VTK cell type of a linear hexahedron.
 pub const VTK_HEXAHEDRON: u8 = 12;
@@ -224,6 +225,59 @@ pub fn write_unstructured_hexes(
 pub fn hex_from_lexicographic(nodes: [u32; 8]) -> [u32; 8] {
     let [n0, n1, n2, n3, n4, n5, n6, n7] = nodes;
     [n0, n1, n3, n2, n4, n5, n7, n6]
+}
+
+/// VTK cell type of a triquadratic (27-node) hexahedron.
+pub const VTK_TRIQUADRATIC_HEXAHEDRON: u8 = 29;
+
+/// Writes a [`VolumeMesh`] as an unstructured grid (`.vtu`): linear hexahedra
+/// ([`VTK_HEXAHEDRON`]) or triquadratic ones ([`VTK_TRIQUADRATIC_HEXAHEDRON`]), nodes in VTK
+/// order (see [`crate::volume`]); cell data `fiber_direction` (vectors) and `group` (the
+/// index of the cell's group in `mesh.groups`), plus `point_data`. meshio, ParaView and the
+/// `vtk` package read it. The mesh must pass [`VolumeMesh::check`] (`InvalidInput` otherwise).
+pub fn write_volume_vtu(
+    path: &Path,
+    mesh: &VolumeMesh,
+    point_data: &[NamedField],
+) -> io::Result<()> {
+    mesh.check().map_err(invalid)?;
+    check_fields(point_data, mesh.points.len(), "point")?;
+    let n = mesh.order.nodes();
+    let cell_type = match mesh.order {
+        HexOrder::Linear => VTK_HEXAHEDRON,
+        HexOrder::Quadratic => VTK_TRIQUADRATIC_HEXAHEDRON,
+    };
+    let n_cells = mesh.n_cells();
+    let connectivity: Vec<i64> = mesh.cells.iter().map(|&v| i64::from(v)).collect();
+    let offsets: Vec<i64> = (1..=n_cells as i64).map(|c| n as i64 * c).collect();
+    let types = vec![cell_type; n_cells];
+    let mut group = vec![0i32; n_cells];
+    for (g, cells) in mesh.groups.iter().enumerate() {
+        group[cells.first..cells.first + cells.count].fill(g as i32);
+    }
+    let cell_data = [
+        NamedField::vectors("fiber_direction", &mesh.fiber_direction),
+        NamedField::ints("group", &group),
+    ];
+    write_atomically(path, |xml| {
+        xml.open("UnstructuredGrid")?;
+        xml.line(1, "<UnstructuredGrid>")?;
+        xml.line(
+            2,
+            &format!(r#"<Piece NumberOfPoints="{}" NumberOfCells="{n_cells}">"#, mesh.points.len()),
+        )?;
+        xml.fields("PointData", point_data)?;
+        xml.fields("CellData", &cell_data)?;
+        xml.points(&mesh.points)?;
+        xml.line(3, "<Cells>")?;
+        xml.data_array(4, &DataArray::new("connectivity", n, Values::I64(&connectivity)))?;
+        xml.data_array(4, &DataArray::new("offsets", 1, Values::I64(&offsets)))?;
+        xml.data_array(4, &DataArray::new("types", 1, Values::U8(&types)))?;
+        xml.line(3, "</Cells>")?;
+        xml.line(2, "</Piece>")?;
+        xml.line(1, "</UnstructuredGrid>")?;
+        xml.close()
+    })
 }
 
 // ---------------------------------------------------------------------------------------------

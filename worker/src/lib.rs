@@ -46,3 +46,4 @@ pub mod pool;
 pub mod synth;
 pub mod study;
 pub mod bench;
+pub mod toolbox;

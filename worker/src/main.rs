@@ -22,6 +22,8 @@ use std::time::Instant;
 
 #[path = "cli/extra.rs"]
 mod extra;
+#[path = "cli/toolbox.rs"]
+mod toolbox;
 
 #[derive(Parser, Debug)]
 #[command(
@@ -39,6 +41,8 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
+    #[command(flatten)]
+    Toolbox(toolbox::ToolCommand),
     /// Run a job spec (JSON); a relative surface path is relative to the spec file.
     Run {
         spec: PathBuf,
@@ -721,6 +725,7 @@ fn run(cli: &Cli) -> Result<()> {
                 }
             }
         }
+        Command::Toolbox(t) => toolbox::run(cli.quiet, t)?,
         Command::Demo { shape, out } => demo(cli.quiet, shape, out, &display)?,
         Command::Synth { shape, around, along, out } => {
             let s = synth::MuscleShape::named(shape).with_context(|| {

@@ -3,3 +3,4 @@
 mod mesh_pipeline;
 mod fibers;
 mod surfaces;
+mod files;
