@@ -29,9 +29,11 @@ const PROBES: usize = 100;
 const BISECTIONS: usize = 12;
 
 /// Parses and checks `bytes`. `allow_open` accepts open or non-manifold surfaces (to be
-/// repaired by the job's `surface_options`) and surfaces without a single-loop range.
+/// repaired by the job's `surface_options`) and surfaces without a single-loop range. The
+/// bytes are dropped once parsed: the peak memory is the larger of the file and its
+/// triangles, not their sum.
 pub fn check_stl(
-    bytes: &[u8],
+    bytes: Vec<u8>,
     max_triangles: usize,
     allow_open: bool,
 ) -> Result<SurfaceChecks, ApiError> {
@@ -44,8 +46,9 @@ pub fn check_stl(
             return Err(too_many(n, max_triangles));
         }
     }
-    let mesh = read_stl(bytes, ReadOptions::default())
+    let mesh = read_stl(&bytes, ReadOptions::default())
         .map_err(|e| ApiError::new(codes::INVALID_STL, format!("{} ({})", e, e.code())))?;
+    drop(bytes);
     if mesh.triangles.len() > max_triangles {
         return Err(too_many(mesh.triangles.len(), max_triangles));
     }
@@ -143,7 +146,7 @@ mod tests {
 
     #[test]
     fn a_closed_tube_passes_with_a_single_loop_range() {
-        let c = check_stl(&tube_stl(), 1000, false).unwrap();
+        let c = check_stl(tube_stl(), 1000, false).unwrap();
         assert!(c.closed);
         let [lo, hi] = c.single_loop_z.unwrap();
         let [bmin, bmax] = c.bounding_box;
@@ -153,14 +156,20 @@ mod tests {
     #[test]
     fn open_garbage_and_big_surfaces_are_refused() {
         let mut stl = tube_stl();
-        assert_eq!(check_stl(&stl, 10, false).unwrap_err().code, codes::PAYLOAD_TOO_LARGE);
+        assert_eq!(check_stl(stl.clone(), 10, false).unwrap_err().code, codes::PAYLOAD_TOO_LARGE);
         // Drop the last triangle: the count must match, so rewrite it.
         let n = u32::from_le_bytes(stl[80..84].try_into().unwrap()) - 1;
         stl.truncate(stl.len() - 50);
         stl[80..84].copy_from_slice(&n.to_le_bytes());
-        assert_eq!(check_stl(&stl, 1000, false).unwrap_err().code, codes::UNSUITABLE_SURFACE);
-        assert!(!check_stl(&stl, 1000, true).unwrap().closed);
-        assert_eq!(check_stl(b"hello world", 1000, false).unwrap_err().code, codes::INVALID_STL);
-        assert_eq!(check_stl(b"", 1000, false).unwrap_err().code, codes::BAD_REQUEST);
+        assert_eq!(
+            check_stl(stl.clone(), 1000, false).unwrap_err().code,
+            codes::UNSUITABLE_SURFACE
+        );
+        assert!(!check_stl(stl, 1000, true).unwrap().closed);
+        assert_eq!(
+            check_stl(b"hello world".to_vec(), 1000, false).unwrap_err().code,
+            codes::INVALID_STL
+        );
+        assert_eq!(check_stl(Vec::new(), 1000, false).unwrap_err().code, codes::BAD_REQUEST);
     }
 }

@@ -58,7 +58,7 @@ pub async fn upload(
     let Received { file, bytes, sha256 } = received;
     let checks = tokio::task::spawn_blocking(move || {
         let data = std::fs::read(file.path())?;
-        let checks = check_stl(&data, max_triangles, allow_open)?;
+        let checks = check_stl(data, max_triangles, allow_open)?;
         if target.exists() {
             drop(file); // the same bytes are stored already (another user's upload)
         } else {

@@ -18,3 +18,5 @@ mod artifacts;
 mod sse;
 /// Restarting on the same data dir: nothing acknowledged is lost, pools re-attach.
 mod restart;
+/// The `myomesh-server` binary: generated admin token, SIGKILL and restart, SIGTERM.
+mod binary;
