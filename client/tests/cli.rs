@@ -329,6 +329,21 @@ fn settings_come_from_the_environment_and_the_config_file() {
     assert_eq!(code(&o), 1, "{}", stderr(&o));
 }
 
+/// A JSON report without its timings (`seconds`, `stage_seconds`).
+fn untimed(bytes: &[u8]) -> serde_json::Value {
+    fn strip(v: &mut serde_json::Value) {
+        if let Some(m) = v.as_object_mut() {
+            m.retain(|k, _| k != "seconds" && k != "stage_seconds");
+            m.values_mut().for_each(strip);
+        } else if let Some(a) = v.as_array_mut() {
+            a.iter_mut().for_each(strip);
+        }
+    }
+    let mut v = serde_json::from_slice(bytes).unwrap();
+    strip(&mut v);
+    v
+}
+
 #[test]
 fn submit_wait_downloads_what_the_worker_writes() {
     let help = Command::new(bin("myomesh-worker")).args(["pool", "--help"]).output().unwrap();
@@ -375,7 +390,12 @@ fn submit_wait_downloads_what_the_worker_writes() {
     for a in &job.artifacts {
         let served = std::fs::read(out.join(&a.name)).unwrap();
         let here = std::fs::read(local.join(&a.name)).unwrap();
-        assert!(served == here, "{} differs from myomesh-worker run's", a.name);
+        if a.name.ends_with(".json") {
+            // Reports carry wall-clock timings; everything else must agree.
+            assert_eq!(untimed(&served), untimed(&here), "{} differs", a.name);
+        } else {
+            assert!(served == here, "{} differs from myomesh-worker run's", a.name);
+        }
     }
 
     // download (one by name, then all again) and watch on the finished job.

@@ -287,7 +287,15 @@ fn slurm_script_pool_serves_a_job() {
         .output()
         .unwrap();
     let status = Command::new(bin("myomesh"))
-        .args(["--server", &server.url, "--token", "user-secret-0123456789", "--json", "status", &job.id])
+        .args([
+            "--server",
+            &server.url,
+            "--token",
+            "user-secret-0123456789",
+            "--json",
+            "status",
+            &job.id,
+        ])
         .env("MYOMESH_CONFIG", "/nonexistent")
         .output()
         .unwrap();
