@@ -405,7 +405,6 @@ pub fn run_fibers(
         inverted_elements: r.mesh.quality.inverted_elements,
         traced: r.traced,
         reached_both_ends: r.reached_both_ends,
-        ..FiberReport::default()
         completed: r.completed,
         repaired: r.repaired,
         clamped_points: r.clamped,
@@ -413,6 +412,17 @@ pub fn run_fibers(
         laplace_unknowns: r.potential_info.unknowns,
         laplace_iterations: r.potential_info.iterations,
         laplace_residual: r.potential_info.residual,
+        seconds: 0.0,
+        stage_seconds,
+        warnings,
+        ..FiberReport::default()
+    };
+    report.seconds = start.elapsed().as_secs_f64();
+    files.push(write("quality.json", &|p| {
+        myomesh_proto::atomic::write_file(p, report.to_json().as_bytes())
+    })?);
+    Ok(FiberJobOutput { result: r, report, files })
+}
 
 /// One rank's failure in a collective job: which rank, where, and what.
 #[derive(Debug, Clone, PartialEq)]
@@ -534,14 +544,4 @@ pub fn run_job(
         (None, Ok(())) => Ok(Vec::new()),
         (None, Err(errors)) => Err(rank_errors(errors)),
     }
-}
-        seconds: 0.0,
-        stage_seconds,
-        warnings,
-    };
-    report.seconds = start.elapsed().as_secs_f64();
-    files.push(write("quality.json", &|p| {
-        myomesh_proto::atomic::write_file(p, report.to_json().as_bytes())
-    })?);
-    Ok(FiberJobOutput { result: r, report, files })
 }
