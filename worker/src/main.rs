@@ -114,16 +114,6 @@ enum Command {
         /// Parameter domain of the 3D mesh (as for mesh3d).
         #[arg(long, default_value = "circle2")]
         domain: Domain,
-        /// Output directory.
-        #[arg(long)]
-        out: PathBuf,
-    },
-    /// Mesh quality and time of all 12 triangulation × domain combinations (seed Fig. 1.18):
-    /// prints the table and writes study.csv and study.svg.
-    Study {
-        #[command(flatten)]
-        mesh: MeshArgs,
-        /// Also run every combination with improvement.
         /// Fiber algorithm: serial (Alg. 2) or parallel (Alg. 3, the recursive algorithm on
         /// 8^level MPI ranks: `mpirun -n 8 myomesh-worker fibers --algorithm parallel --level 1 …`;
         /// there N is derived from --level, --elements-x and --fine and --fibers must be left out
@@ -142,6 +132,16 @@ enum Command {
         /// Largest number of integration steps per streamline.
         #[arg(long, default_value_t = 100_000)]
         max_steps: usize,
+        /// Output directory.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Mesh quality and time of all 12 triangulation × domain combinations (seed Fig. 1.18):
+    /// prints the table and writes study.csv and study.svg.
+    Study {
+        #[command(flatten)]
+        mesh: MeshArgs,
+        /// Also run every combination with improvement.
         #[arg(long)]
         with_improve: bool,
         /// Time every combination this many times and report the fastest run.
@@ -409,6 +409,8 @@ fn parse_element(s: &str) -> Result<ElementOrder, String> {
         "q2" => Ok(ElementOrder::Q2),
         _ => Err(format!("{s:?}: use q1 or q2")),
     }
+}
+
 fn parse_algorithm(s: &str) -> Result<FiberAlgorithm, String> {
     match s {
         "serial" => Ok(FiberAlgorithm::Serial),
@@ -435,8 +437,6 @@ fn parallel_fibers(quiet: bool, spec: &mut JobSpec, out: &Path, display: &Displa
         }
     }
     Ok(())
-}
-
 }
 
 fn parse_vec2(s: &str) -> Result<[f64; 2], String> {
@@ -578,6 +578,11 @@ fn run(cli: &Cli) -> Result<()> {
             no_improve,
             triangulation,
             domain,
+            algorithm,
+            level,
+            elements_x,
+            elements_z,
+            max_steps,
             out,
         } => {
             let mut spec = mesh.spec(*triangulation, *domain, !*no_improve);
@@ -593,13 +598,18 @@ fn run(cli: &Cli) -> Result<()> {
                 element: *element,
                 element_length: *element_length,
                 corner_stretch: *corner_stretch,
-            algorithm,
-            level,
-            elements_x,
-            elements_z,
-            max_steps,
+                algorithm: *algorithm,
+                level: *level,
+                elements_x: *elements_x,
+                elements_z: *elements_z,
+                improve_mesh: !*no_improve,
+                max_steps: *max_steps,
                 ..FiberSpec::default()
             });
+            if *algorithm == FiberAlgorithm::Parallel {
+                parallel_fibers(cli.quiet, &mut spec, out, &display)?;
+                return Ok(());
+            }
             let output = job::run_fibers(&spec, Path::new("."), out, &display)?;
             summarize_fibers(cli.quiet, &output);
         }
@@ -613,19 +623,8 @@ fn run(cli: &Cli) -> Result<()> {
             std::fs::create_dir_all(out)
                 .with_context(|| format!("cannot create {}", out.display()))?;
             let csv = out.join("study.csv");
-                algorithm: *algorithm,
-                level: *level,
-                elements_x: *elements_x,
-                elements_z: *elements_z,
-                improve_mesh: !*no_improve,
-                max_steps: *max_steps,
             let svg = out.join("study.svg");
             myomesh_proto::atomic::write_file(&csv, study::csv(&rows).as_bytes())?;
-            checks::job(&spec, Path::new("."), Some(out))?;
-            if *algorithm == FiberAlgorithm::Parallel {
-                parallel_fibers(cli.quiet, &mut spec, out, &display)?;
-                return Ok(());
-            }
             myomesh_proto::atomic::write_file(&svg, study::svg(&rows).as_bytes())?;
             println!("{}", study::table(&rows));
             println!("wrote {} and {}", csv.display(), svg.display());
