@@ -7,15 +7,18 @@
 # client, generates a fusiform muscle surface, starts the embedded server with a local pool of
 # one rank on a free loopback port, submits the muscle with the `myomesh` CLI (progress shown),
 # downloads every result into OUTPUT_DIR, says where they are, and stops the server (also on
-# Ctrl-C or an error). Environment: MYOMESH_FIBERS (default 17) sets N of the N×N fibers.
+# Ctrl-C or an error). Environment: MYOMESH_FIBERS (default 17) sets N of the N×N fibers;
+# MYOMESH_SKIP_BUILD=1 uses the binaries already in target/release.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=${1:-results/demo}
 fibers=${MYOMESH_FIBERS:-17}
 
-deploy/install-deps.sh
-echo "building myomesh-server, myomesh-worker and myomesh (cargo build --release) ..." >&2
-cargo build --release -q -p myomesh-server -p myomesh-worker -p myomesh-client
+if [ "${MYOMESH_SKIP_BUILD:-0}" != 1 ]; then
+  deploy/install-deps.sh
+  echo "building myomesh-server, myomesh-worker and myomesh (cargo build --release) ..." >&2
+  cargo build --release -q -p myomesh-server -p myomesh-worker -p myomesh-client
+fi
 bin=$PWD/target/release
 
 # mpirun as root (containers) and more ranks than cores must be allowed for the local pool.
