@@ -123,6 +123,17 @@ pub struct FiberFileQuality {
     pub points_per_fiber: usize,
     pub length_variance: f64,
     pub angle_variance: f64,
+    /// Quads of the cross-sections (over all levels) whose corners turn both ways.
+    #[serde(default)]
+    pub folded_quads: usize,
+    /// Quads with a zero-length edge or exactly collinear corner edges (the original's
+    /// script gives NaN angles there).
+    #[serde(default)]
+    pub degenerate_quads: usize,
+    /// Smallest corner angle of any cross-section quad, degrees (by arccos, as the angle
+    /// variance).
+    #[serde(default)]
+    pub min_corner_angle_deg: f64,
 }
 
 /// Everything `quality.json` holds for a `fibers` run. The top-level numbers describe the file

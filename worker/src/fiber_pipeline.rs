@@ -120,7 +120,8 @@ pub fn fibers3d(
 
     let n_points =
         fibers::points_for_element_length(spec.z_range[0], spec.z_range[1], spec.element_length);
-    let (key, stats) = key_fibers(&m.mesh, &potential, spec, key_n, n_points, progress)?;
+    let mid_ring = mid_section(surface, &m.mesh, mesh.multiple_loops)?;
+    let (key, stats) = key_fibers(&m.mesh, &potential, spec, key_n, n_points, &mid_ring, progress)?;
     lap("trace", &mut t);
 
     let mut grid = key.grid;
@@ -157,11 +158,21 @@ pub fn fibers3d(
         surface_fibers(&sections, &mut grid);
     }
     let clamped = contain(&sections, &mut grid);
+    fill_boundary_layer(&mut grid, &BoundaryLayerParams::default());
+    let mut untangled = untangle(&sections, &mut grid);
     lap("surface fibers", &mut t);
     progress.report(Stage::Fibers, 0, 1);
     let mut full = fibers::fine_fibers(&grid, spec.fine);
     if spec.corner_stretch {
         fibers::corner_stretch(&mut full, &fibers::StretchParams::default());
+    }
+    if spec.corner_stretch || spec.fine > 0 {
+        untangled += untangle(&sections, &mut full);
+    }
+    if untangled > 0 {
+        warnings.push(format!(
+            "{untangled} fiber points were moved to untangle folded or degenerate cross-section quads"
+        ));
     }
     let inner = full.without_boundary();
     progress.report(Stage::Fibers, 1, 1);
@@ -224,6 +235,7 @@ fn key_fibers(
     spec: &FiberSpec,
     k: usize,
     n_points: usize,
+    mid_ring: &[Point2],
     progress: &dyn Progress,
 ) -> Result<(KeyGrid, KeyStats), FiberError> {
     let [zb, zt] = spec.z_range;
@@ -247,11 +259,13 @@ fn key_fibers(
     // Interior fibers: traced from the middle slice.
     let mid = (mesh.nz - 1) / 2;
     let inner = k.saturating_sub(2);
+    let plane = seed_section(mesh, mid, k, mid_ring);
+    let z_mid = mesh.node(0, 0, mid).z;
     let seeds: Vec<Point3> = (1..k - 1)
         .flat_map(|j| (1..k - 1).map(move |i| (i, j)))
         .map(|(i, j)| {
-            let (a, b) = index_position(mesh, k, i, j);
-            slice_point(mesh, mid, a, b)
+            let p = plane[j * k + i];
+            Point3::new(p.x, p.y, z_mid)
         })
         .collect();
     let mut stats = KeyStats { traced: seeds.len(), ..KeyStats::default() };
@@ -366,6 +380,8 @@ fn surface_fibers(sections: &[Vec<Point2>], grid: &mut FiberGrid) {
     for (k, ring) in sections.iter().enumerate().take(np) {
         let z = grid.fiber(1, 1)[k].z;
         let level = grid.level(k);
+        // The grid's orientation in the plane (the quad checks below are for its sense).
+        let sense = fibers::fold::orientation(&level, nx, ny);
         let at = |i: usize, j: usize| level[j * nx + i];
         for (q, &(i, j)) in boundary.iter().enumerate() {
             // The interior neighbour one step in, and the next one further in.
@@ -418,8 +434,10 @@ fn surface_fibers(sections: &[Vec<Point2>], grid: &mut FiberGrid) {
             let quad = |p: Point2| {
                 [node(i0, j0, p), node(i0 + 1, j0, p), node(i0 + 1, j0 + 1, p), node(i0, j0 + 1, p)]
             };
-            let here = quad_min_turn(&quad(corner_pts[c]));
-            if here > 0.0 {
+            // Also where the corner is nearly straight (sine < CORNER_MIN_SINE): a grid corner
+            // on a straight stretch of the ring has exactly collinear edges.
+            let here = sense * quad_min_turn(&quad(corner_pts[c]), sense);
+            if here > CORNER_MIN_SINE {
                 continue;
             }
             let reach = (node(ai, cj, corner_pts[c]) - node(ci, bj, corner_pts[c])).norm();
@@ -427,7 +445,7 @@ fn surface_fibers(sections: &[Vec<Point2>], grid: &mut FiberGrid) {
                 .iter()
                 .copied()
                 .filter(|v| (v - corner_pts[c]).norm() <= reach)
-                .map(|v| (quad_min_turn(&quad(v)), v))
+                .map(|v| (sense * quad_min_turn(&quad(v), sense), v))
                 .fold((here, corner_pts[c]), |x, y| if y.0 > x.0 { y } else { x });
             corner_pts[c] = best.1;
         }
@@ -443,6 +461,12 @@ fn surface_fibers(sections: &[Vec<Point2>], grid: &mut FiberGrid) {
         grid.set(i, j, &out[q]);
     }
 }
+
+/// Corners of the surface ring whose quad has a corner sine below this move to the ring
+/// vertex nearby that makes the quad most convex. 0.02 ≈ 1.1°: the ring turns by 2–6° over a
+/// corner's two edges on the biceps (33 × 33 … 17 × 17), so a corner this straight lies on a
+/// flat stretch and a better vertex is near.
+const CORNER_MIN_SINE: f64 = 0.02;
 
 /// The non-corner surface fibers (i, j, position) equidistant in arc length between the four
 /// corner points, counter-clockwise: side 0 is j = 0 (i ascending), then i = nx − 1, j = ny − 1
@@ -474,16 +498,19 @@ fn place_sides(
     out
 }
 
-/// Smallest sine of a corner turn of the quad (counter-clockwise; negative: reflex).
-fn quad_min_turn(q: &[Point2; 4]) -> f64 {
-    (0..4)
+/// Smallest sine of a corner turn of the quad for a grid of orientation `sense` (±1),
+/// returned with that sign: the caller multiplies by `sense` again, so positive is convex
+/// (the turns of a quad of a clockwise grid are negative); −1·`sense` for a zero edge.
+fn quad_min_turn(q: &[Point2; 4], sense: f64) -> f64 {
+    let m = (0..4)
         .map(|m| {
             let (a, b, c) = (q[m], q[(m + 1) % 4], q[(m + 2) % 4]);
             let (u, v) = (b - a, c - b);
             let l = u.norm() * v.norm();
-            if l > 0.0 { crate::geom::cross2(u, v) / l } else { -1.0 }
+            if l > 0.0 { sense * crate::geom::cross2(u, v) / l } else { -1.0 }
         })
-        .fold(f64::INFINITY, f64::min)
+        .fold(f64::INFINITY, f64::min);
+    sense * m
 }
 
 /// Cumulative arc length at each vertex of the closed polygon; entry n is the perimeter.
@@ -564,6 +591,216 @@ fn nearest_on_ring(ring: &[Point2], p: Point2) -> Point2 {
         }
     }
     best.1
+}
+
+/// The surface's cross-section at the height of the mesh's middle slice (the seed level).
+fn mid_section(
+    surface: &Surface,
+    mesh: &HexMesh,
+    loops: myomesh_proto::spec::MultipleLoops,
+) -> Result<Vec<Point2>, FiberError> {
+    let zindex = rings::ZIndex::new(surface);
+    let mid = (mesh.nz - 1) / 2;
+    let z = mesh.node(0, 0, mid).z;
+    rings::slice_at(surface, &zindex, mid, z, &rings::RingParams { multiple_loops: loops })
+        .map(|r| r.ring.points)
+        .map_err(|e| FiberError::Mesh(MeshError::from(e)))
+}
+
+/// The K × K key grid on the seed level, whose interior nodes are the seeds: the boundary on
+/// the cross-section `ring` — corners at the mesh slice's corner nodes, the other nodes
+/// equidistant in arc length between them — and the interior nodes, starting from the mesh
+/// slice at the key fibers' index positions, relaxed to the mean of their four neighbours
+/// (Tutte's barycentric embedding: on a convex ring every quad is convex, W. T. Tutte, "How to
+/// draw a graph", 1963), then checked and untangled ([`fibers::fold`]). The seeds thus fill the
+/// section evenly up to the surface: the first row of traced fibers lies one spacing from the
+/// surface ring, as the other rows lie from each other.
+fn seed_section(mesh: &HexMesh, mid: usize, k: usize, ring: &[Point2]) -> Vec<Point2> {
+    let mut g: Vec<Point2> = (0..k * k)
+        .map(|q| {
+            let (a, b) = index_position(mesh, k, q % k, q / k);
+            let p = slice_point(mesh, mid, a, b);
+            Point2::new(p.x, p.y)
+        })
+        .collect();
+    if k < 3 || ring.len() < 3 {
+        return g;
+    }
+    let cum = arc_lengths(ring);
+    let corner_nodes = [(0, 0), (k - 1, 0), (k - 1, k - 1), (0, k - 1)];
+    let corners: Vec<Point2> = corner_nodes
+        .iter()
+        .map(|&(i, j)| convex_vertex_near(ring, nearest_on_ring(ring, g[j * k + i])))
+        .collect();
+    for (c, &(i, j)) in corner_nodes.iter().enumerate() {
+        g[j * k + i] = corners[c];
+    }
+    for (i, j, p) in place_sides(ring, &cum, &corners, k, k) {
+        g[j * k + i] = p;
+    }
+    relax_interior(&mut g, k, k, &SeedParams::default());
+    let r = fibers::fold::Ring::new(ring);
+    fibers::fold::untangle_level(&mut g, k, k, Some(&r), &fibers::fold::FoldParams::default());
+    g
+}
+
+/// Tunables of the seed grid.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct SeedParams {
+    /// Gauss–Seidel sweeps of the barycentric relaxation at most. Default 4000 (K = 33 needs
+    /// about 2000 to converge to 1e-9 of the section size).
+    sweeps: usize,
+    /// Stop when no node moves more than this fraction of the grid's bounding-box diagonal.
+    /// Default 1e-9.
+    tol: f64,
+}
+
+impl Default for SeedParams {
+    fn default() -> Self {
+        SeedParams { sweeps: 4000, tol: 1e-9 }
+    }
+}
+
+/// Moves every interior node to the mean of its four neighbours until nothing moves
+/// (successive over-relaxation would be faster; Gauss–Seidel keeps it simple and monotone).
+fn relax_interior(g: &mut [Point2], nx: usize, ny: usize, p: &SeedParams) {
+    let (mut lo, mut hi) = (g[0], g[0]);
+    for q in g.iter() {
+        lo = lo.inf(q);
+        hi = hi.sup(q);
+    }
+    let tol = p.tol * (hi - lo).norm();
+    for _ in 0..p.sweeps {
+        let mut moved: f64 = 0.0;
+        for j in 1..ny - 1 {
+            for i in 1..nx - 1 {
+                let n = j * nx + i;
+                let m = (g[n - 1].coords + g[n + 1].coords + g[n - nx].coords + g[n + nx].coords)
+                    * 0.25;
+                moved = moved.max((m - g[n].coords).norm());
+                g[n] = Point2::from(m);
+            }
+        }
+        if moved <= tol {
+            break;
+        }
+    }
+}
+
+/// The ring vertex near `p` (within the two vertices either side of the nearest one) where
+/// the counter-clockwise ring turns left the most: a grid corner there has edges on two
+/// different ring segments, never exactly collinear, and as far from 180° as the ring allows.
+fn convex_vertex_near(ring: &[Point2], p: Point2) -> Point2 {
+    let n = ring.len();
+    let near = (0..n)
+        .min_by(|&a, &b| (ring[a] - p).norm_squared().total_cmp(&(ring[b] - p).norm_squared()))
+        .unwrap_or(0);
+    let turn = |v: usize| {
+        let (a, b, c) = (ring[(v + n - 1) % n], ring[v], ring[(v + 1) % n]);
+        let (u, w) = (b - a, c - b);
+        let l = u.norm() * w.norm();
+        if l > 0.0 { crate::geom::cross2(u, w) / l } else { f64::NEG_INFINITY }
+    };
+    let best = (0..5)
+        .map(|d| (near + n + d - 2) % n)
+        .max_by(|&a, &b| turn(a).total_cmp(&turn(b)))
+        .unwrap_or(near);
+    if turn(best) > 0.0 { ring[best] } else { p }
+}
+
+/// Tunables of [`fill_boundary_layer`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct BoundaryLayerParams {
+    /// Grid lines are re-spaced over the outermost `(K − 1) / divisor` nodes from each side
+    /// (at least 2). Default 4: a quarter of the grid from each side, measured on the biceps
+    /// (33 × 33: the gap between the surface ring and the traced fibers next to it is up to
+    /// 4 spacings near the ends; re-spacing over 8 nodes leaves ≤ 1.4 spacings).
+    divisor: usize,
+}
+
+impl Default for BoundaryLayerParams {
+    fn default() -> Self {
+        BoundaryLayerParams { divisor: 4 }
+    }
+}
+
+/// Closes the gap between the surface ring and the outermost traced fibers: along every grid
+/// line, at every level, the L nodes next to the surface fiber are placed equidistantly in
+/// arc length on the polyline from the surface fiber to node L (rows first, then columns), so
+/// the spacing grades smoothly from the surface into the traced core. The map is continuous
+/// in the fiber positions, so the fibers stay smooth along z; the core beyond L nodes keeps
+/// its traced positions.
+fn fill_boundary_layer(grid: &mut FiberGrid, p: &BoundaryLayerParams) {
+    let (nx, ny, np) = (grid.nx, grid.ny, grid.n_points);
+    if nx < 5 || ny < 5 {
+        return;
+    }
+    let layer = |n: usize| ((n - 1) / p.divisor.max(1)).max(2).min((n - 1) / 2);
+    let (lx, ly) = (layer(nx), layer(ny));
+    for k in 0..np {
+        let mut level = grid.level(k);
+        for j in 1..ny - 1 {
+            let row: Vec<usize> = (0..nx).map(|i| j * nx + i).collect();
+            respace_line(&mut level, &row[..=lx]);
+            let back: Vec<usize> = row.iter().rev().copied().collect();
+            respace_line(&mut level, &back[..=lx]);
+        }
+        for i in 1..nx - 1 {
+            let col: Vec<usize> = (0..ny).map(|j| j * nx + i).collect();
+            respace_line(&mut level, &col[..=ly]);
+            let back: Vec<usize> = col.iter().rev().copied().collect();
+            respace_line(&mut level, &back[..=ly]);
+        }
+        for (f, q) in level.iter().enumerate() {
+            grid.points[f * np + k].x = q.x;
+            grid.points[f * np + k].y = q.y;
+        }
+    }
+}
+
+/// Places the inner nodes of the polyline through `nodes` equidistantly in arc length on it
+/// (the end nodes stay).
+fn respace_line(level: &mut [Point2], nodes: &[usize]) {
+    let pts: Vec<Point2> = nodes.iter().map(|&n| level[n]).collect();
+    let cum = {
+        let mut c = vec![0.0];
+        for w in pts.windows(2) {
+            c.push(c[c.len() - 1] + (w[1] - w[0]).norm());
+        }
+        c
+    };
+    let total = cum[cum.len() - 1];
+    if total <= 0.0 {
+        return;
+    }
+    let m = nodes.len() - 1;
+    for (q, &n) in nodes.iter().enumerate().take(m).skip(1) {
+        let s = total * q as f64 / m as f64;
+        let e = cum.partition_point(|&c| c <= s).saturating_sub(1).min(m - 1);
+        let len = cum[e + 1] - cum[e];
+        let t = if len > 0.0 { (s - cum[e]) / len } else { 0.0 };
+        level[n] = pts[e] + (pts[e + 1] - pts[e]) * t;
+    }
+}
+
+/// Checks every level of `grid` for folded and degenerate quads and untangles them
+/// ([`fibers::fold::untangle_level`]; surface fibers slide along the level's cross-section).
+/// Returns the number of fiber points moved.
+fn untangle(sections: &[Vec<Point2>], grid: &mut FiberGrid) -> usize {
+    let (nx, ny, np) = (grid.nx, grid.ny, grid.n_points);
+    let params = fibers::fold::FoldParams::default();
+    let mut moved = 0;
+    for (k, ring) in sections.iter().enumerate().take(np) {
+        let mut level = grid.level(k);
+        let r = fibers::fold::Ring::new(ring);
+        let info = fibers::fold::untangle_level(&mut level, nx, ny, Some(&r), &params);
+        moved += info.moved;
+        for (f, p) in level.iter().enumerate() {
+            grid.points[f * np + k].x = p.x;
+            grid.points[f * np + k].y = p.y;
+        }
+    }
+    moved
 }
 
 /// Plane point of a fiber (for tests and reports): fiber (i, j) at level k.

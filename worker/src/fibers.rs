@@ -17,6 +17,8 @@
 //! * [`file_names`] — the original's names for the files with and without the boundary layer
 //!   (ref §1.4, without its filename bug).
 
+pub mod fold;
+
 use crate::geom::{Point2, Point3, Vector2, Vector3};
 use std::f64::consts::{FRAC_PI_2, PI};
 
@@ -354,31 +356,56 @@ pub fn resample(grid: &FiberGrid, n: usize) -> FiberGrid {
 
 /// Quality of a fiber grid by the original's script (ref §3.11b, `mesh_evaluate_quality.py`,
 /// all fibers): the mean over z levels of var(E)/mean(E)² of the script's edge list, and the
-/// pooled variance of the neighbour-pair angles, as for the 3D mesh (see [`crate::quality`]).
+/// pooled variance of the quad corner angles arccos(â·b̂) — computed as
+/// `checks/fiber_angles.py` does (same formula, same order: level, row, column, corner), so
+/// the numbers agree — plus the cross-section checks of [`fold::check_level`].
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct FiberQuality {
     pub total_fibers: usize,
     pub valid_fibers: usize,
     pub length_variance: f64,
     pub angle_variance: f64,
+    pub sections: fold::SectionQuality,
 }
 
 /// Evaluates [`FiberQuality`].
 pub fn quality(grid: &FiberGrid) -> FiberQuality {
     let mut angles = Vec::new();
     let mut lvar = 0.0;
+    let mut sections = fold::SectionQuality::default();
+    let params = fold::FoldParams::default();
     for k in 0..grid.n_points {
         let level = grid.level(k);
         lvar += crate::quality::script_length_variance(&level, grid.nx, grid.ny);
-        crate::quality::script_angles(&level, grid.nx, grid.ny, &mut angles);
+        let q = fold::check_level(&level, grid.nx, grid.ny, &params, Some(&mut angles));
+        sections.add(&q);
     }
+    // Sequential sums in the script's order (Python's `sum`).
     let n = angles.len().max(1) as f64;
-    let mean = angles.iter().sum::<f64>() / n;
+    let mean = angles.iter().fold(0.0, |a, b| a + b) / n;
+    let var = angles.iter().fold(0.0, |a, b| a + (b - mean) * (b - mean)) / n;
     FiberQuality {
         total_fibers: grid.nx * grid.ny,
         valid_fibers: grid.valid_count(),
         length_variance: lvar / grid.n_points.max(1) as f64,
-        angle_variance: angles.iter().map(|a| (a - mean).powi(2)).sum::<f64>() / n,
+        angle_variance: var,
+        sections,
+    }
+}
+
+/// The `quality.json` entry of the fiber file `file` holding `grid`.
+pub fn file_quality(grid: &FiberGrid, file: &str) -> myomesh_proto::quality::FiberFileQuality {
+    let q = quality(grid);
+    myomesh_proto::quality::FiberFileQuality {
+        file: file.to_string(),
+        total_fibers: q.total_fibers,
+        valid_fibers: q.valid_fibers,
+        points_per_fiber: grid.n_points,
+        length_variance: q.length_variance,
+        angle_variance: q.angle_variance,
+        folded_quads: q.sections.folded_quads,
+        degenerate_quads: q.sections.degenerate_quads,
+        min_corner_angle_deg: q.sections.min_corner_angle_deg,
     }
 }
 

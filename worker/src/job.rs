@@ -340,7 +340,7 @@ pub fn run_fibers(
     progress: &dyn Progress,
 ) -> Result<FiberJobOutput, JobError> {
     use crate::fibers;
-    use myomesh_proto::quality::{FiberFileQuality, FiberReport};
+    use myomesh_proto::quality::FiberReport;
     let start = Instant::now();
     spec.validate()?;
     let fspec = spec.fibers.clone().unwrap_or_default();
@@ -382,17 +382,7 @@ pub fn run_fibers(
             .push(write("fibers.vtp", &|p| output::write_fibers_vtp(p, &r.with_boundary, &codes))?);
         files.push(write("mesh.vts", &|p| output::write_vts(p, &r.mesh.mesh, &r.mesh.elements))?);
     }
-    let quality = |g: &fibers::FiberGrid, file: &str| {
-        let q = fibers::quality(g);
-        FiberFileQuality {
-            file: file.to_string(),
-            total_fibers: q.total_fibers,
-            valid_fibers: q.valid_fibers,
-            points_per_fiber: g.n_points,
-            length_variance: q.length_variance,
-            angle_variance: q.angle_variance,
-        }
-    };
+    let quality = fibers::file_quality;
     warnings.extend(r.mesh.warnings.iter().cloned());
     warnings.extend(r.warnings.iter().cloned());
     let mut stage_seconds = vec![("surface".to_string(), t_surface)];

@@ -64,7 +64,7 @@ impl Default for AdaptiveParams {
 }
 
 impl AdaptiveParams {
-    /// Tolerance 1e-3 · `length` and output spacing `length`/2 for fibers of element length
+    /// Tolerance 1e-5 · `length` and output spacing `length`/2 for fibers of element length
     /// `length`.
     pub fn for_element_length(length: f64) -> AdaptiveParams {
         AdaptiveParams {

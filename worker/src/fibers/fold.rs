@@ -1,0 +1,594 @@
+//! Validity of a fiber grid's cross-sections: folded and degenerate quads, corner angles, and
+//! a local untangling that removes folds while boundary fibers stay on the surface.
+//!
+//! A level of an nx × ny fiber grid is a structured quad grid in the plane, quad (i, j) with
+//! the corners (i, j), (i+1, j), (i+1, j+1), (i, j+1). At corner c with edges a (to the
+//! previous corner) and b (to the next) the angle is arccos(a·b / (|a||b|)) and the turn is
+//! a × b — exactly as the original's quality script (reference §3.11b) and
+//! `checks/fiber_angles.py` compute them, in the same order, so the pooled angle variance is
+//! the same number.
+//!
+//! * folded (non-convex) quad: its corner turns have both signs;
+//! * degenerate quad: an edge of zero length, or a corner with |cos| ≥ 1 − `collinear_cos`
+//!   (exactly collinear edges make the original's script return NaN).
+
+use crate::geom::{Point2, cross2};
+
+/// Thresholds of the cross-section checks and the untangling.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FoldParams {
+    /// A corner is degenerate if |cos| ≥ 1 − `collinear_cos`. Default 1e-12: edges collinear
+    /// to rounding (angles within ~1.4e-6 rad of 0 or π), which make arccos of the
+    /// normalised dot product 0 or π exactly.
+    pub collinear_cos: f64,
+    /// Quads with a corner sine below this are re-embedded too (well before they fold).
+    /// Default 0.01 (a corner within ~0.6° of 0° or 180°).
+    pub min_sine: f64,
+    /// Gauss–Seidel sweeps of one region relaxation at most. Default 2000 (a 33 × 33 region
+    /// converges in about that many).
+    pub relax_sweeps: usize,
+    /// Largest region radius (index distance around an invalid quad). Default: unbounded,
+    /// up to the whole grid (measured on the biceps: folds near the fiber ends can span
+    /// half the section, and only a wide re-embedding removes them).
+    pub max_radius: usize,
+    /// How far along the ring a grid corner may move to where the ring turns, in spacings
+    /// of its boundary neighbours. Default 3.
+    pub corner_reach: f64,
+}
+
+impl Default for FoldParams {
+    fn default() -> Self {
+        FoldParams {
+            collinear_cos: 1e-12,
+            min_sine: 0.01,
+            relax_sweeps: 2000,
+            max_radius: usize::MAX,
+            corner_reach: 3.0,
+        }
+    }
+}
+
+/// The checks of one level or a whole grid.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SectionQuality {
+    pub folded_quads: usize,
+    pub degenerate_quads: usize,
+    /// Smallest corner angle, degrees (180 for no quads).
+    pub min_corner_angle_deg: f64,
+}
+
+impl Default for SectionQuality {
+    fn default() -> Self {
+        SectionQuality { folded_quads: 0, degenerate_quads: 0, min_corner_angle_deg: 180.0 }
+    }
+}
+
+impl SectionQuality {
+    pub fn add(&mut self, o: &SectionQuality) {
+        self.folded_quads += o.folded_quads;
+        self.degenerate_quads += o.degenerate_quads;
+        self.min_corner_angle_deg = self.min_corner_angle_deg.min(o.min_corner_angle_deg);
+    }
+
+    pub fn is_valid(&self) -> bool {
+        self.folded_quads == 0 && self.degenerate_quads == 0
+    }
+}
+
+/// Corners of quad (i, j), counter-clockwise in index space.
+fn quad(s: &[Point2], nx: usize, i: usize, j: usize) -> [Point2; 4] {
+    [s[j * nx + i], s[j * nx + i + 1], s[(j + 1) * nx + i + 1], s[(j + 1) * nx + i]]
+}
+
+/// Checks every quad of one level; pushes the corner angles (radians, in the script's order:
+/// j, i, corner) to `angles` if given.
+pub fn check_level(
+    s: &[Point2],
+    nx: usize,
+    ny: usize,
+    p: &FoldParams,
+    mut angles: Option<&mut Vec<f64>>,
+) -> SectionQuality {
+    let mut out = SectionQuality::default();
+    for j in 0..ny.saturating_sub(1) {
+        for i in 0..nx.saturating_sub(1) {
+            let q = quad(s, nx, i, j);
+            let (mut neg, mut pos, mut degenerate) = (false, false, false);
+            for c in 0..4 {
+                let a = q[(c + 3) % 4] - q[c];
+                let b = q[(c + 1) % 4] - q[c];
+                let (la, lb) = (a.x.hypot(a.y), b.x.hypot(b.y));
+                if la == 0.0 || lb == 0.0 {
+                    degenerate = true;
+                    continue;
+                }
+                let c0 = (a.x * b.x + a.y * b.y) / (la * lb);
+                if c0.abs() >= 1.0 - p.collinear_cos {
+                    degenerate = true;
+                }
+                let ang = c0.clamp(-1.0, 1.0).acos();
+                if let Some(v) = angles.as_deref_mut() {
+                    v.push(ang);
+                }
+                out.min_corner_angle_deg = out.min_corner_angle_deg.min(ang.to_degrees());
+                let t = a.x * b.y - a.y * b.x;
+                neg |= t < 0.0;
+                pos |= t > 0.0;
+            }
+            if neg && pos {
+                out.folded_quads += 1;
+            }
+            if degenerate {
+                out.degenerate_quads += 1;
+            }
+        }
+    }
+    out
+}
+
+/// Orientation of the grid: the sign of its total signed area.
+pub fn orientation(s: &[Point2], nx: usize, ny: usize) -> f64 {
+    let mut area = 0.0;
+    for j in 0..ny.saturating_sub(1) {
+        for i in 0..nx.saturating_sub(1) {
+            let q = quad(s, nx, i, j);
+            area += cross2(q[2] - q[0], q[3] - q[1]);
+        }
+    }
+    if area < 0.0 { -1.0 } else { 1.0 }
+}
+
+/// What [`untangle_level`] did.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct UntangleInfo {
+    /// Nodes moved by more than 1e-9 of the mean edge.
+    pub moved: usize,
+    /// Quads still folded or degenerate afterwards.
+    pub remaining: usize,
+}
+
+/// The closed polygon a level's boundary fibers lie on, with arc lengths for sliding.
+#[derive(Debug, Clone)]
+pub struct Ring<'a> {
+    pub points: &'a [Point2],
+    cum: Vec<f64>,
+}
+
+impl<'a> Ring<'a> {
+    pub fn new(points: &'a [Point2]) -> Ring<'a> {
+        let n = points.len();
+        let mut cum = Vec::with_capacity(n + 1);
+        cum.push(0.0);
+        for e in 0..n {
+            cum.push(cum[e] + (points[(e + 1) % n] - points[e]).norm());
+        }
+        Ring { points, cum }
+    }
+
+    pub fn perimeter(&self) -> f64 {
+        self.cum[self.points.len()]
+    }
+
+    /// Arc-length position of the polygon point nearest to p.
+    pub fn position(&self, p: Point2) -> f64 {
+        let n = self.points.len();
+        let mut best = (f64::INFINITY, 0.0);
+        for e in 0..n {
+            let (a, b) = (self.points[e], self.points[(e + 1) % n]);
+            let ab = b - a;
+            let l2 = ab.norm_squared();
+            let t = if l2 > 0.0 { ((p - a).dot(&ab) / l2).clamp(0.0, 1.0) } else { 0.0 };
+            let d = (a + ab * t - p).norm_squared();
+            if d < best.0 {
+                best = (d, self.cum[e] + t * (self.cum[e + 1] - self.cum[e]));
+            }
+        }
+        best.1
+    }
+
+    /// The polygon point at arc length s (modulo the perimeter).
+    pub fn at(&self, s: f64) -> Point2 {
+        let n = self.points.len();
+        let s = s.rem_euclid(self.perimeter());
+        let e = self.cum.partition_point(|&c| c <= s).saturating_sub(1).min(n - 1);
+        let len = self.cum[e + 1] - self.cum[e];
+        let t = if len > 0.0 { (s - self.cum[e]) / len } else { 0.0 };
+        self.points[e] + (self.points[(e + 1) % n] - self.points[e]) * t
+    }
+}
+
+/// Boundary node indices of an nx × ny grid in counter-clockwise index order (j = 0 side
+/// first), each once.
+pub fn boundary_cycle(nx: usize, ny: usize) -> Vec<usize> {
+    let mut v = Vec::with_capacity(2 * (nx + ny));
+    v.extend((0..nx - 1).map(|i| i));
+    v.extend((0..ny - 1).map(|j| j * nx + nx - 1));
+    v.extend((1..nx).rev().map(|i| (ny - 1) * nx + i));
+    v.extend((1..ny).rev().map(|j| j * nx));
+    v
+}
+
+/// Removes folded and degenerate quads of one level by local re-embedding: the nodes within
+/// index distance r of every invalid quad form a region; its interior nodes are relaxed to the
+/// mean of their four neighbours (Tutte's barycentric embedding of the region with its border
+/// fixed, convex quads wherever the region's border is convex), and runs of boundary nodes in
+/// the region slide along `ring` to equal arc-length spacing between the run's fixed ends (grid
+/// corners stay). r grows 1, 2, 4, … until the level is valid or the region is the whole grid.
+/// Nodes outside the regions do not move, so a valid level is returned unchanged.
+pub fn untangle_level(
+    s: &mut [Point2],
+    nx: usize,
+    ny: usize,
+    ring: Option<&Ring>,
+    p: &FoldParams,
+) -> UntangleInfo {
+    let mut info = UntangleInfo::default();
+    if nx < 3 || ny < 3 {
+        return info;
+    }
+    let before = s.to_vec();
+    let cycle = boundary_cycle(nx, ny);
+    let mut r = 1;
+    loop {
+        let bad = invalid_quads(s, nx, ny, p);
+        if bad.is_empty() {
+            break;
+        }
+        let mut region = vec![false; nx * ny];
+        for &(qi, qj) in &bad {
+            for j in qj.saturating_sub(r - 1)..(qj + r + 1).min(ny) {
+                for i in qi.saturating_sub(r - 1)..(qi + r + 1).min(nx) {
+                    region[j * nx + i] = true;
+                }
+            }
+        }
+        if let Some(ring) = ring {
+            respace_boundary(s, nx, ny, &cycle, &region, ring);
+            if fix_grid_corners(s, nx, ny, ring, p) {
+                // Sides equidistant between the corners and their (moved) neighbours.
+                let mut all = region.clone();
+                for (q, &n) in cycle.iter().enumerate() {
+                    let (i, j) = (n % nx, n / nx);
+                    let next_to_corner = |x: usize, m: usize| x == 1 || x + 2 == m;
+                    let fixed = (next_to_corner(i, nx) && (j == 0 || j == ny - 1))
+                        || (next_to_corner(j, ny) && (i == 0 || i == nx - 1));
+                    all[n] = !fixed;
+                    let _ = q;
+                }
+                respace_boundary(s, nx, ny, &cycle, &all, ring);
+                for (n, flag) in all.iter().enumerate() {
+                    region[n] |= *flag;
+                }
+            }
+        }
+        relax_region(s, nx, ny, &region, p.relax_sweeps);
+        repair_corner_quads(s, nx, ny, p);
+        if r >= p.max_radius.min(nx.max(ny)) {
+            break;
+        }
+        r *= 2;
+    }
+    let scale = mean_edge(&before, nx, ny).max(f64::MIN_POSITIVE);
+    info.moved = s.iter().zip(&before).filter(|(a, b)| (*a - *b).norm() > 1e-9 * scale).count();
+    let q = check_level(s, nx, ny, p, None);
+    info.remaining = q.folded_quads.max(q.degenerate_quads);
+    info
+}
+
+/// The signed sine of the corner angle at grid corner node (ci, cj) in its quad (positive:
+/// convex for the grid's orientation); −1 for a zero edge.
+pub fn grid_corner_sine(s: &[Point2], nx: usize, ny: usize, ci: usize, cj: usize) -> f64 {
+    let sign = orientation(s, nx, ny);
+    let (i0, j0) = (ci.min(nx - 2), cj.min(ny - 2));
+    let q = quad(s, nx, i0, j0);
+    let ids = [(i0, j0), (i0 + 1, j0), (i0 + 1, j0 + 1), (i0, j0 + 1)];
+    let c = ids.iter().position(|&x| x == (ci, cj)).unwrap_or(0);
+    let (a, b) = (q[(c + 3) % 4] - q[c], q[(c + 1) % 4] - q[c]);
+    let l = a.norm() * b.norm();
+    if l > 0.0 { sign * cross2(b, a) / l } else { -1.0 }
+}
+
+/// A grid corner C whose angle between its ring neighbours A and B is reflex, straight or
+/// below `min_sine` moves to the ring vertex within `corner_reach` spacings along the ring
+/// where the corner angle — with its neighbours at the same arc distances as A and B — is
+/// most convex (a per-level choice of corners: where the ring turns). Returns whether a
+/// corner moved (the caller then re-spaces the sides).
+fn fix_grid_corners(s: &mut [Point2], nx: usize, ny: usize, ring: &Ring, p: &FoldParams) -> bool {
+    let per = ring.perimeter();
+    let sign = orientation(s, nx, ny);
+    let mut moved = false;
+    for (ci, cj) in [(0, 0), (nx - 1, 0), (nx - 1, ny - 1), (0, ny - 1)] {
+        let here = grid_corner_sine(s, nx, ny, ci, cj);
+        if here >= p.min_sine {
+            continue;
+        }
+        let c = cj * nx + ci;
+        let ai = if ci == 0 { 1 } else { ci - 1 };
+        let bj = if cj == 0 { 1 } else { cj - 1 };
+        let (a, b) = (s[cj * nx + ai], s[bj * nx + ci]);
+        let (sa, sc, sb) = (ring.position(a), ring.position(s[c]), ring.position(b));
+        let off = |x: f64, from: f64| {
+            let d = (x - from).rem_euclid(per);
+            if d > per / 2.0 { d - per } else { d }
+        };
+        let (da, db) = (off(sa, sc), off(sb, sc));
+        let reach = p.corner_reach * 0.5 * (da.abs() + db.abs());
+        // The corner sine for C at q with neighbours at arc offsets da, db; the sense of
+        // the three points matches the grid's at this corner as for the current C.
+        let turn = |q: Point2, qa: Point2, qb: Point2| {
+            let (u, v) = (qa - q, qb - q);
+            let l = u.norm() * v.norm();
+            if l > 0.0 { cross2(u, v) / l } else { 0.0 }
+        };
+        let t0 = turn(s[c], a, b);
+        let sense = if t0 == 0.0 { 1.0 } else { here.signum() * t0.signum() };
+        let mut best = (here, None);
+        for (v, &q) in ring.points.iter().enumerate() {
+            let sv = ring.cum[v];
+            if off(sv, sc).abs() > reach {
+                continue;
+            }
+            let sine = sense * turn(q, ring.at(sv + da), ring.at(sv + db));
+            if sine > best.0 + 1e-12 {
+                best = (sine, Some(sv));
+            }
+        }
+        if let Some(sv) = best.1 {
+            s[c] = ring.at(sv);
+            s[cj * nx + ai] = ring.at(sv + da);
+            s[bj * nx + ci] = ring.at(sv + db);
+            moved = true;
+        }
+        let _ = sign;
+    }
+    moved
+}
+
+/// The quad at a grid corner C with its ring neighbours A, B is nearly a triangle (the ring
+/// is nearly straight at C); where it is invalid, its inner node D moves onto the segment from
+/// the midpoint of A and B towards the next node inwards on the diagonal, at the first of
+/// the fractions ½, ¼, ¾, ⅛ that leaves all four quads around D valid.
+fn repair_corner_quads(s: &mut [Point2], nx: usize, ny: usize, p: &FoldParams) {
+    if nx < 4 || ny < 4 {
+        return;
+    }
+    for (ci, cj, di, dj) in [
+        (0, 0, 1, 1),
+        (nx - 1, 0, nx - 2, 1),
+        (nx - 1, ny - 1, nx - 2, ny - 2),
+        (0, ny - 1, 1, ny - 2),
+    ] {
+        let (qi, qj) = (ci.min(nx - 2), cj.min(ny - 2));
+        if invalid_quads_in(s, nx, ny, p, &[(qi, qj)]).is_empty() {
+            continue;
+        }
+        let (a, b) = (s[cj * nx + di], s[dj * nx + ci]);
+        let (ei, ej) = (if di == 1 { 2 } else { nx - 3 }, if dj == 1 { 2 } else { ny - 3 });
+        let (m, e) = (Point2::from((a.coords + b.coords) * 0.5), s[ej * nx + ei]);
+        let d = dj * nx + di;
+        let old = s[d];
+        let around: Vec<(usize, usize)> = [(di - 1, dj - 1), (di, dj - 1), (di - 1, dj), (di, dj)]
+            .into_iter()
+            .filter(|&(i, j)| i + 1 < nx && j + 1 < ny)
+            .collect();
+        let before = invalid_quads_in(s, nx, ny, p, &around).len();
+        let mut best = (before, old);
+        for t in [0.5, 0.25, 0.75, 0.125] {
+            s[d] = m + (e - m) * t;
+            let n = invalid_quads_in(s, nx, ny, p, &around).len();
+            if n < best.0 {
+                best = (n, s[d]);
+            }
+            if n == 0 {
+                break;
+            }
+        }
+        s[d] = best.1;
+    }
+}
+
+fn invalid_quads_in(
+    s: &[Point2],
+    nx: usize,
+    ny: usize,
+    p: &FoldParams,
+    quads: &[(usize, usize)],
+) -> Vec<(usize, usize)> {
+    invalid_quads(s, nx, ny, p).into_iter().filter(|q| quads.contains(q)).collect()
+}
+
+/// Quads (i, j) that are folded, degenerate, or have a corner below `min_sine`.
+fn invalid_quads(s: &[Point2], nx: usize, ny: usize, p: &FoldParams) -> Vec<(usize, usize)> {
+    let sign = orientation(s, nx, ny);
+    let mut out = Vec::new();
+    for j in 0..ny - 1 {
+        for i in 0..nx - 1 {
+            let q = quad(s, nx, i, j);
+            let ids = [(i, j), (i + 1, j), (i + 1, j + 1), (i, j + 1)];
+            let bad = (0..4).any(|c| {
+                let (a, b) = (q[(c + 3) % 4] - q[c], q[(c + 1) % 4] - q[c]);
+                let l = a.norm() * b.norm();
+                // The angle at a grid corner is the ring's (its two edges run along the
+                // ring) and no move of other nodes changes it: only its validity counts.
+                let (ci, cj) = ids[c];
+                let grid_corner = (ci == 0 || ci == nx - 1) && (cj == 0 || cj == ny - 1);
+                l == 0.0
+                    || (a.dot(&b) / l).abs() >= 1.0 - p.collinear_cos
+                    || sign * cross2(b, a) / l < if grid_corner { 0.0 } else { p.min_sine }
+            });
+            if bad {
+                out.push((i, j));
+            }
+        }
+    }
+    out
+}
+
+/// Over-relaxation factor of the region relaxation: successive over-relaxation converges to
+/// the same barycentric embedding as Gauss–Seidel in O(n) instead of O(n²) sweeps on an n × n
+/// region (the optimum for the 5-point Laplacian is 2/(1 + sin(π/n)) ≈ 1.83 for n = 33).
+const SOR_OMEGA: f64 = 1.8;
+
+/// Successive over-relaxation sweeps moving every interior node of `region` towards the mean
+/// of its four neighbours, until no step is longer than 1e-9 of the mean edge.
+fn relax_region(s: &mut [Point2], nx: usize, ny: usize, region: &[bool], sweeps: usize) {
+    let tol = 1e-9 * mean_edge(s, nx, ny);
+    let nodes: Vec<usize> = (0..nx * ny)
+        .filter(|&n| region[n] && n % nx > 0 && n % nx < nx - 1 && n / nx > 0 && n / nx < ny - 1)
+        .collect();
+    for _ in 0..sweeps {
+        let mut moved: f64 = 0.0;
+        for &n in &nodes {
+            let m =
+                (s[n - 1].coords + s[n + 1].coords + s[n - nx].coords + s[n + nx].coords) * 0.25;
+            let step = (m - s[n].coords) * SOR_OMEGA;
+            moved = moved.max(step.norm());
+            s[n] += step;
+        }
+        if moved <= tol {
+            break;
+        }
+    }
+}
+
+/// Every maximal run of boundary nodes in `region` (along the boundary cycle, split at the
+/// four grid corners, which stay) placed at equal arc-length spacing on `ring` between the
+/// run's two neighbours outside it.
+fn respace_boundary(
+    s: &mut [Point2],
+    nx: usize,
+    ny: usize,
+    cycle: &[usize],
+    region: &[bool],
+    ring: &Ring,
+) {
+    let c = cycle.len();
+    let corner = |n: usize| {
+        let (i, j) = (n % nx, n / nx);
+        (i == 0 || i == nx - 1) && (j == 0 || j == ny - 1)
+    };
+    let free = |q: usize| region[cycle[q % c]] && !corner(cycle[q % c]);
+    // Start at a node that is not free (a corner always is).
+    let Some(start) = (0..c).find(|&q| !free(q)) else { return };
+    let per = ring.perimeter();
+    let mut q = start;
+    while q < start + c {
+        if !free(q + 1) {
+            q += 1;
+            continue;
+        }
+        let a = q;
+        let mut b = q + 1;
+        while free(b) {
+            b += 1;
+        }
+        // Nodes a+1 … b−1 are free; a and b are fixed.
+        let (sa, sb) = (ring.position(s[cycle[a % c]]), ring.position(s[cycle[b % c]]));
+        let span = (sb - sa).rem_euclid(per);
+        let m = (b - a) as f64;
+        for t in a + 1..b {
+            s[cycle[t % c]] = ring.at(sa + span * (t - a) as f64 / m);
+        }
+        q = b;
+    }
+    let _ = ny;
+}
+
+fn mean_edge(s: &[Point2], nx: usize, ny: usize) -> f64 {
+    let (mut sum, mut n) = (0.0, 0usize);
+    for j in 0..ny {
+        for i in 0..nx {
+            if i + 1 < nx {
+                sum += (s[j * nx + i + 1] - s[j * nx + i]).norm();
+                n += 1;
+            }
+            if j + 1 < ny {
+                sum += (s[(j + 1) * nx + i] - s[j * nx + i]).norm();
+                n += 1;
+            }
+        }
+    }
+    sum / n.max(1) as f64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn square(n: usize) -> Vec<Point2> {
+        (0..n * n).map(|q| Point2::new((q % n) as f64, (q / n) as f64)).collect()
+    }
+
+    #[test]
+    fn a_square_grid_is_valid_with_right_angles() {
+        let s = square(5);
+        let mut angles = Vec::new();
+        let q = check_level(&s, 5, 5, &FoldParams::default(), Some(&mut angles));
+        assert!(q.is_valid());
+        assert_eq!(angles.len(), 16 * 4);
+        assert!((q.min_corner_angle_deg - 90.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn folds_and_collinear_corners_are_counted_and_untangled() {
+        let mut s = square(5);
+        // Node (2, 2) pushed across its neighbour: the four quads around it fold.
+        s[2 * 5 + 2] = Point2::new(3.4, 2.3);
+        let p = FoldParams::default();
+        let q = check_level(&s, 5, 5, &p, None);
+        assert!(q.folded_quads >= 2, "{q:?}");
+        // Node (0, 1) moved onto the line through (0, 0) and (1, 0): an exactly straight
+        // corner at (0, 0), which the original's script turns into NaN.
+        let mut t = square(5);
+        t[5] = Point2::new(-1.0, 0.0);
+        let qt = check_level(&t, 5, 5, &p, None);
+        assert_eq!(qt.degenerate_quads, 1, "{qt:?}");
+        assert_eq!(qt.min_corner_angle_deg.min(0.0), 0.0);
+        let info = untangle_level(&mut s, 5, 5, None, &p);
+        assert_eq!(info.remaining, 0);
+        assert!(check_level(&s, 5, 5, &p, None).is_valid());
+        // Boundary nodes were not touched without a ring.
+        let sq = square(5);
+        for &n in &boundary_cycle(5, 5) {
+            assert_eq!(s[n], sq[n]);
+        }
+    }
+
+    #[test]
+    fn boundary_nodes_slide_along_the_ring() {
+        // A 5 × 5 grid on the unit circle's inscribed polygon with one boundary node
+        // pushed along the ring past its neighbour: sliding restores the order.
+        let n = 5;
+        let cycle = boundary_cycle(n, n);
+        let ring: Vec<Point2> = (0..400)
+            .map(|k| {
+                let t = std::f64::consts::TAU * k as f64 / 400.0;
+                Point2::new(t.cos(), t.sin())
+            })
+            .collect();
+        let r = Ring::new(&ring);
+        let mut s = vec![Point2::origin(); n * n];
+        for (q, &node) in cycle.iter().enumerate() {
+            let t = -3.0 * std::f64::consts::FRAC_PI_4
+                + std::f64::consts::TAU * q as f64 / cycle.len() as f64;
+            s[node] = Point2::new(t.cos(), t.sin());
+        }
+        for j in 1..n - 1 {
+            for i in 1..n - 1 {
+                s[j * n + i] =
+                    Point2::new(0.6 * (i as f64 - 2.0) / 2.0 + 0.0, 0.6 * (j as f64 - 2.0) / 2.0);
+            }
+        }
+        let p = FoldParams::default();
+        assert!(check_level(&s, n, n, &p, None).is_valid());
+        // Push boundary node 2 (i = 2, j = 0) far along the ring past node 3.
+        let t = -3.0 * std::f64::consts::FRAC_PI_4 + std::f64::consts::TAU * 3.6 / 16.0;
+        s[2] = Point2::new(t.cos(), t.sin());
+        assert!(!check_level(&s, n, n, &p, None).is_valid());
+        let info = untangle_level(&mut s, n, n, Some(&r), &p);
+        assert_eq!(info.remaining, 0, "{info:?}");
+        for &node in &cycle {
+            assert!((s[node].coords.norm() - 1.0).abs() < 1e-3, "on the ring");
+        }
+    }
+}
