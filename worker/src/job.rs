@@ -285,6 +285,9 @@ pub fn run(
     let mut files = Vec::new();
     if spec.output.vtk {
         files.push(write("mesh.vts", &|p| output::write_vts(p, &result.mesh, &result.elements))?);
+        files.push(write("quality.svg", &|p| {
+            crate::toolbox::picture::write_mesh_quality_svg(p, &result.mesh, &result.elements)
+        })?);
     }
     let ts = output::timestamp(spec.output.timestamp);
     files.push(write("mesh.bin", &|p| output::write_mesh_bin(p, &result.mesh, ts))?);
@@ -381,6 +384,9 @@ pub fn run_fibers(
         files
             .push(write("fibers.vtp", &|p| output::write_fibers_vtp(p, &r.with_boundary, &codes))?);
         files.push(write("mesh.vts", &|p| output::write_vts(p, &r.mesh.mesh, &r.mesh.elements))?);
+        files.push(write("quality.svg", &|p| {
+            crate::toolbox::picture::write_mesh_quality_svg(p, &r.mesh.mesh, &r.mesh.elements)
+        })?);
     }
     let quality = fibers::file_quality;
     warnings.extend(r.mesh.warnings.iter().cloned());

@@ -127,6 +127,18 @@ pub enum ToolCommand {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Benchmark: refine N×N → ((N−1)(M+1)+1)² streamed vs dd's sequential write rate in DIR,
+    /// peak memory (default 33 → 513, 1481 points: 8.7 GiB, deleted afterwards).
+    BenchFiles {
+        #[arg(long)]
+        dir: PathBuf,
+        #[arg(long, default_value_t = 33)]
+        key: usize,
+        #[arg(long, default_value_t = 15)]
+        fine: usize,
+        #[arg(long, default_value_t = 1481)]
+        points: usize,
+    },
     /// Table 1.2: fibers and file sizes of the parallel algorithm for levels × m × elements.
     Sizes {
         /// Recursion levels ℓ.
@@ -236,6 +248,11 @@ pub fn run(quiet: bool, command: &ToolCommand) -> Result<()> {
                 distribute_nodes_equally: *distribute_nodes_equally,
             };
             sample_cmd(quiet, input, &params, out)?
+        }
+        ToolCommand::BenchFiles { dir, key, fine, points } => {
+            let b = myomesh_worker::toolbox::bench::run(dir, *key, *fine, *points)
+                .with_context(|| format!("bench-files in {} failed", dir.display()))?;
+            println!("{}", myomesh_worker::toolbox::bench::table(&b));
         }
         ToolCommand::Sizes { levels, fine, elements, points, csv } => {
             let rows = sizes::table(levels, fine, elements, *points);

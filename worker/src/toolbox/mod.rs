@@ -17,6 +17,7 @@
 //!   partitioned exactly as `create_partitioned_meshes_for_settings.py` (ref §1.6).
 //! * [`export`] — the fiber grid and sampled meshes as `.vts`/`.vtu`, Gmsh `.msh` 4.1 and
 //!   Abaqus `.inp`.
+//! * [`bench`] — the streamed refinement's write rate against `dd`, and its peak memory.
 //! * [`sizes`] — Table 1.2: fibers and file sizes for any ℓ, m and elements per subdomain
 //!   (ref §1.5).
 //!
@@ -38,6 +39,7 @@ pub mod picture;
 pub mod sample;
 pub mod export;
 pub mod sizes;
+pub mod bench;
 
 use myomesh_proto::fibers::{FiberError, FiberHeader, FiberLayout, HEADER_LEN, POINT_LEN};
 use std::fs::File;

@@ -348,6 +348,53 @@ pub fn side_by_side(parts: &[String]) -> String {
     )
 }
 
+/// The quality picture beside `quality.json`: the bottom, centre and top cross-sections of a
+/// hexahedral mesh with every quad coloured by the scaled Jacobian of the element above it
+/// (below it for the top slice; folded quads red), and the histogram of all elements' scaled
+/// Jacobians over [−1, 1] in 20 bins.
+pub fn mesh_quality_svg(
+    mesh: &crate::stack::HexMesh,
+    elements: &crate::quality::ElementQuality,
+) -> String {
+    let (nx, ny, nz) = (mesh.nx, mesh.ny, mesh.nz);
+    let [ex, ey, ez] = mesh.elements();
+    let mut parts = Vec::new();
+    if ex * ey * ez > 0 {
+        for (name, k, layer) in
+            [("bottom", 0, 0), ("centre", nz / 2, (nz / 2).min(ez - 1)), ("top", nz - 1, ez - 1)]
+        {
+            let points = mesh.slice(k).iter().map(|p| Some([p.x, p.y])).collect();
+            let values = elements.scaled_jacobian[layer * ex * ey..(layer + 1) * ex * ey].to_vec();
+            let pic = QuadPicture { nx, ny, points, values: Some(values) };
+            let z = mesh.node(0, 0, k).z;
+            parts.push(pic.svg(&format!("{name} (slice {k}, z = {z:.3}): scaled Jacobian")));
+        }
+    }
+    let mut bins = vec![0usize; 20];
+    for &v in &elements.scaled_jacobian {
+        let b = (((v + 1.0) / 2.0 * 20.0).floor() as isize).clamp(0, 19) as usize;
+        bins[b] += 1;
+    }
+    let min = elements.scaled_jacobian.iter().copied().fold(f64::INFINITY, f64::min);
+    parts.push(histogram_svg(
+        &bins,
+        -1.0,
+        1.0,
+        &format!("scaled Jacobian of {} elements (min {min:.3})", elements.scaled_jacobian.len()),
+        true,
+    ));
+    side_by_side(&parts)
+}
+
+/// Writes [`mesh_quality_svg`] to `path` atomically.
+pub fn write_mesh_quality_svg(
+    path: &Path,
+    mesh: &crate::stack::HexMesh,
+    elements: &crate::quality::ElementQuality,
+) -> io::Result<()> {
+    myomesh_proto::atomic::write_file(path, mesh_quality_svg(mesh, elements).as_bytes())
+}
+
 fn xml_escape(s: &str) -> String {
     s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
 }
@@ -371,6 +418,19 @@ mod tests {
         let r = g.raster(100);
         assert!(r.rgb.chunks(3).any(|c| c == FOLDED));
         assert!(g.svg("t").contains("rgb(230,30,30)"));
+    }
+
+    #[test]
+    fn the_mesh_quality_picture_has_three_sections_and_a_histogram() {
+        let g: Vec<crate::geom::Point2> =
+            (0..16).map(|q| crate::geom::Point2::new((q % 4) as f64, (q / 4) as f64)).collect();
+        let mesh =
+            crate::stack::HexMesh::from_slices(4, &[g.clone(), g.clone(), g], &[0.0, 1.0, 2.0])
+                .unwrap();
+        let e = crate::quality::element_quality(&mesh);
+        let svg = mesh_quality_svg(&mesh, &e);
+        assert_eq!(svg.matches("<svg").count(), 5);
+        assert!(svg.contains("rgb(26,152,80)"), "perfect cubes are green");
     }
 
     #[test]

@@ -42,7 +42,7 @@ fn fan_circle2_on_the_biceps_beats_the_original() {
     assert!(json_number(&q, "rel_length_std") <= 0.244, "{q}");
     assert!(json_number(&q, "length_variance") <= 0.0459, "{q}");
     assert!(json_number(&q, "angle_variance") <= 0.241, "{q}");
-    for f in ["mesh.vts", "mesh.bin", "quality.json"] {
+    for f in ["mesh.vts", "mesh.bin", "quality.json", "quality.svg"] {
         assert!(dir.path("out").join(f).is_file(), "{f} missing");
     }
     // Nothing half-written is left behind.
@@ -50,7 +50,7 @@ fn fan_circle2_on_the_biceps_beats_the_original() {
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
         .collect();
-    assert_eq!(names.len(), 3, "{names:?}");
+    assert_eq!(names.len(), 4, "{names:?}");
 }
 
 #[test]
