@@ -2,6 +2,8 @@
 # Installs the system packages myomesh builds against (Open MPI, libclang) on Debian/Ubuntu.
 # Does nothing when they are already there. Needs root (or sudo).
 set -euo pipefail
+# The e2e read-back of the mesh exports (tests/tools/read_meshes.py) needs meshio (and numpy).
+python3 -c "import meshio" 2>/dev/null || python3 -m pip install -q meshio
 pkgs=(libopenmpi-dev openmpi-bin libclang-dev)
 missing=()
 for p in "${pkgs[@]}"; do
