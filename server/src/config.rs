@@ -70,7 +70,7 @@ pub struct Config {
     pub sse_keepalive_seconds: f64,
     /// Bearer tokens. Without any, an admin token is generated into `DATA/admin.token`.
     pub tokens: Vec<TokenConfig>,
-    /// Optional Slurm auto-allocation (not implemented yet: parsed and reported only).
+    /// Optional Slurm auto-allocation (off by default).
     pub autoscale: Option<AutoscaleConfig>,
 }
 
@@ -130,14 +130,35 @@ pub struct TokenConfig {
     pub token: Option<String>,
 }
 
-/// Submit a Slurm batch script when queued jobs need more ranks than the pools have.
+/// Submit a Slurm batch script when queued jobs need more ranks than the live pools have
+/// (see `autoscale`). Off unless `enabled`.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AutoscaleConfig {
-    /// The batch script (`deploy/pool.sbatch`).
-    pub sbatch: PathBuf,
     #[serde(default)]
     pub enabled: bool,
+    /// The batch script (`deploy/slurm/myomesh-pool.sbatch`); submitted as
+    /// `COMMAND --ntasks=N SCRIPT` with `MYOMESH_SERVER` and `MYOMESH_TOKEN_FILE` set.
+    pub sbatch: PathBuf,
+    /// The submit command.
+    #[serde(default = "default_submit")]
+    pub command: String,
+    /// The server's URL as the compute nodes reach it.
+    pub server_url: String,
+    /// The worker token file the pools read (on a filesystem the nodes share).
+    pub token_file: PathBuf,
+    /// Wait at least this long between two submissions (a pending Slurm job takes time to
+    /// start and register).
+    #[serde(default = "default_cooldown")]
+    pub cooldown_seconds: f64,
+}
+
+fn default_submit() -> String {
+    "sbatch".into()
+}
+
+fn default_cooldown() -> f64 {
+    300.0
 }
 
 /// A config that cannot be used.

@@ -13,7 +13,8 @@
 //! * [`checks`] — the STL checks of an upload (on a blocking thread).
 //! * [`auth`] — bearer tokens (sha256-hashed), roles user / worker / admin.
 //! * [`error`] — the one `ApiError` → status + `ErrorBody` mapping.
-//! * [`config`] — the TOML config and its defaults; [`local_pool`] — the embedded pool.
+//! * [`config`] — the TOML config and its defaults; [`local_pool`] — the embedded pool;
+//!   [`autoscale`] — optional Slurm auto-allocation.
 //!
 //! # Invariants
 //! * Every job state change goes through the scheduler and is one transaction with its event:
@@ -55,6 +56,7 @@ pub mod api;
 pub mod openapi;
 pub mod app;
 pub mod local_pool;
+pub mod autoscale;
 
 pub use app::{AppState, app};
 pub use config::Config;

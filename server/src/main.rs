@@ -83,6 +83,10 @@ async fn serve(config: Config) -> anyhow::Result<()> {
     println!("myomesh-server: listening on http://{addr}");
     tracing::info!(%addr, data = %state.config.data.display(), "serving");
     let sweeper = state.spawn_sweeper();
+    let autoscale = match state.config.autoscale.clone() {
+        Some(cfg) if cfg.enabled => Some(myomesh_server::autoscale::spawn(state.clone(), cfg)),
+        _ => None,
+    };
     let pool = (local_pool > 0).then(|| {
         let ip = match addr.ip() {
             IpAddr::V4(v) if v.is_unspecified() => IpAddr::V4(Ipv4Addr::LOCALHOST),
@@ -107,6 +111,9 @@ async fn serve(config: Config) -> anyhow::Result<()> {
         let _ = pool.await;
     }
     let _ = sweeper.await;
+    if let Some(a) = autoscale {
+        let _ = a.await;
+    }
     tracing::info!("stopped");
     Ok(())
 }

@@ -66,7 +66,22 @@ pub struct Scheduler {
     pub queued: Notify,
     /// The id of every job that has new events.
     pub events: broadcast::Sender<String>,
-    cache: Mutex<HashMap<String, Arc<JobInfo>>>,
+    cache: Mutex<HashMap<String, Arc<JobView>>>,
+}
+
+/// A job as the API shows it, with its JSON serialized once per change: status GETs answer
+/// these bytes without touching SQLite or serializing.
+#[derive(Debug)]
+pub struct JobView {
+    pub info: JobInfo,
+    pub json: axum::body::Bytes,
+}
+
+impl JobView {
+    pub fn new(info: JobInfo) -> Arc<JobView> {
+        let json = serde_json::to_vec(&info).expect("a job always serializes").into();
+        Arc::new(JobView { info, json })
+    }
 }
 
 /// Most job views kept in memory; beyond it the cache starts afresh.
@@ -120,12 +135,12 @@ impl Scheduler {
     }
 
     /// Commits `tx` and publishes the new views of `jobs`: cache, SSE, lease pollers.
-    fn commit(&self, tx: Transaction, jobs: &[&str]) -> Result<Vec<Arc<JobInfo>>, ApiError> {
+    fn commit(&self, tx: Transaction, jobs: &[&str]) -> Result<Vec<Arc<JobView>>, ApiError> {
         let mut views = Vec::with_capacity(jobs.len());
         for id in jobs {
             let row =
                 q::job(&tx, id)?.ok_or_else(|| ApiError::internal(format!("job {id} vanished")))?;
-            views.push(Arc::new(row.info));
+            views.push(JobView::new(row.info));
         }
         tx.commit()?;
         let mut cache = self.cache.lock().unwrap_or_else(|e| e.into_inner());
@@ -133,9 +148,9 @@ impl Scheduler {
             cache.clear();
         }
         for v in &views {
-            cache.insert(v.id.clone(), v.clone());
-            let _ = self.events.send(v.id.clone());
-            if v.state == JobState::Queued {
+            cache.insert(v.info.id.clone(), v.clone());
+            let _ = self.events.send(v.info.id.clone());
+            if v.info.state == JobState::Queued {
                 self.queued.notify_waiters();
             }
         }
@@ -145,14 +160,14 @@ impl Scheduler {
     // ---- reads ----
 
     /// The job view (from the cache when possible).
-    pub async fn job(self: &Arc<Self>, id: &str) -> Result<Option<Arc<JobInfo>>, ApiError> {
+    pub async fn job(self: &Arc<Self>, id: &str) -> Result<Option<Arc<JobView>>, ApiError> {
         if let Some(v) = self.cache.lock().unwrap_or_else(|e| e.into_inner()).get(id) {
             return Ok(Some(v.clone()));
         }
         let id = id.to_string();
         self.run(move |s, conn| {
             let Some(row) = q::job(conn, &id)? else { return Ok(None) };
-            let v = Arc::new(row.info);
+            let v = JobView::new(row.info);
             // Under the connection lock: no transition can slip between the read and this.
             s.cache.lock().unwrap_or_else(|e| e.into_inner()).insert(id, v.clone());
             Ok(Some(v))
@@ -164,7 +179,7 @@ impl Scheduler {
 
     /// Creates a queued job. Returns the job and whether it is new (false: an idempotent
     /// replay of the same key and body).
-    pub async fn create(self: &Arc<Self>, job: NewJob) -> Result<(Arc<JobInfo>, bool), ApiError> {
+    pub async fn create(self: &Arc<Self>, job: NewJob) -> Result<(Arc<JobView>, bool), ApiError> {
         self.run(move |s, conn| s.create_tx(conn, job)).await
     }
 
@@ -172,7 +187,7 @@ impl Scheduler {
         &self,
         conn: &mut Connection,
         job: NewJob,
-    ) -> Result<(Arc<JobInfo>, bool), ApiError> {
+    ) -> Result<(Arc<JobView>, bool), ApiError> {
         let tx = conn.transaction()?;
         if let Some((key, body)) = &job.idempotency {
             if let Some((stored, id)) = q::idempotency(&tx, &job.owner, key)? {
@@ -184,7 +199,7 @@ impl Scheduler {
                 }
                 let v = q::job(&tx, &id)?
                     .ok_or_else(|| ApiError::internal("idempotent job vanished"))?;
-                return Ok((Arc::new(v.info), false));
+                return Ok((JobView::new(v.info), false));
             }
         }
         match q::surface(&tx, &job.spec.surface)? {
@@ -247,7 +262,7 @@ impl Scheduler {
     }
 
     /// Cancels a queued or running job for `who` (the job must be visible to them).
-    pub async fn cancel(self: &Arc<Self>, id: &str, who: String) -> Result<Arc<JobInfo>, ApiError> {
+    pub async fn cancel(self: &Arc<Self>, id: &str, who: String) -> Result<Arc<JobView>, ApiError> {
         let id = id.to_string();
         self.run(move |s, conn| {
             let tx = conn.transaction()?;

@@ -24,7 +24,8 @@ pub async fn download(
     Path((id, name)): Path<(String, String)>,
     headers: HeaderMap,
 ) -> Result<Response, ApiError> {
-    let job = visible_job(&state, &who, &id).await?;
+    let view = visible_job(&state, &who, &id).await?;
+    let job = &view.info;
     let artifact = job.artifacts.iter().find(|a| a.name == name);
     if job.artifacts_expired {
         return Err(ApiError::new(

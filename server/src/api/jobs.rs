@@ -12,7 +12,7 @@ use std::sync::Arc;
 
 use axum::Json;
 use axum::extract::{Path, Query, State};
-use axum::http::{HeaderMap, StatusCode};
+use axum::http::{HeaderMap, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use myomesh_proto::api::{DryRun, ErrorBody, JobInfo, JobList, JobState, codes};
 use myomesh_proto::estimate::{Estimate, estimate};
@@ -27,7 +27,7 @@ use crate::app::{AppState, JsonBody};
 use crate::auth::{Principal, UserAuth};
 use crate::config::{Config, Role};
 use crate::error::ApiError;
-use crate::scheduler::NewJob;
+use crate::scheduler::{JobView, NewJob};
 use crate::store::queries::{self as q, now, parse_state};
 
 /// Most jobs on one page of `GET /v1/jobs`.
@@ -78,7 +78,7 @@ pub async fn create(
     };
     let (info, new) = state.scheduler.create(job).await?;
     let status = if new { StatusCode::CREATED } else { StatusCode::OK };
-    Ok((status, Json(info.as_ref().clone())).into_response())
+    Ok((status, json_bytes(&info)).into_response())
 }
 
 /// A claimed `(owner, Idempotency-Key)`: a second request with the same key while the first
@@ -306,9 +306,9 @@ pub async fn visible_job(
     state: &AppState,
     who: &Principal,
     id: &str,
-) -> Result<Arc<JobInfo>, ApiError> {
+) -> Result<Arc<JobView>, ApiError> {
     match state.scheduler.job(id).await? {
-        Some(j) if who.may_see(&j.owner) => Ok(j),
+        Some(j) if who.may_see(&j.info.owner) => Ok(j),
         _ => Err(ApiError::not_found("job")),
     }
 }
@@ -319,8 +319,8 @@ pub async fn get_job(
     State(state): State<AppState>,
     UserAuth(who): UserAuth,
     Path(id): Path<String>,
-) -> Result<Json<JobInfo>, ApiError> {
-    Ok(Json(visible_job(&state, &who, &id).await?.as_ref().clone()))
+) -> Result<Response, ApiError> {
+    Ok(json_bytes(&*visible_job(&state, &who, &id).await?))
 }
 
 #[utoipa::path(delete, path = "/v1/jobs/{id}", tag = "jobs", params(("id" = String, Path)),
@@ -329,9 +329,14 @@ pub async fn cancel(
     State(state): State<AppState>,
     UserAuth(who): UserAuth,
     Path(id): Path<String>,
-) -> Result<Json<JobInfo>, ApiError> {
+) -> Result<Response, ApiError> {
     visible_job(&state, &who, &id).await?;
-    Ok(Json(state.scheduler.cancel(&id, who.name).await?.as_ref().clone()))
+    Ok(json_bytes(&*state.scheduler.cancel(&id, who.name).await?))
+}
+
+/// The view's cached JSON as a response.
+fn json_bytes(view: &JobView) -> Response {
+    ([(header::CONTENT_TYPE, "application/json")], view.json.clone()).into_response()
 }
 
 #[cfg(test)]

@@ -20,3 +20,5 @@ mod sse;
 mod restart;
 /// The `myomesh-server` binary: generated admin token, SIGKILL and restart, SIGTERM.
 mod binary;
+/// A bounded loopback load check (ignored: run it with `--ignored --nocapture`).
+mod load;

@@ -211,3 +211,48 @@ async fn a_cancelled_job_whose_pool_is_gone_frees_the_lease() {
     assert_eq!(h.heartbeat(&lease.lease_id).await.code(), "lease_lost");
     assert_eq!(h.job_info(&job.id).await.state, JobState::Cancelled);
 }
+
+#[tokio::test]
+async fn autoscale_submits_a_pool_for_jobs_no_live_pool_fits() {
+    use std::os::unix::fs::PermissionsExt;
+    let h = Harness::with(|c| c.sweep_seconds = 0.1);
+    let stub = h.data().join("sbatch-stub.sh");
+    let log = h.data().join("sbatch.log");
+    std::fs::write(
+        &stub,
+        format!(
+            "#!/bin/sh\necho \"$@ $MYOMESH_SERVER $MYOMESH_TOKEN_FILE\" >> {}\n",
+            log.display()
+        ),
+    )
+    .unwrap();
+    std::fs::set_permissions(&stub, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let cfg = myomesh_server::config::AutoscaleConfig {
+        enabled: true,
+        sbatch: "pool.sbatch".into(),
+        command: stub.display().to_string(),
+        server_url: "http://mesh:8080".into(),
+        token_file: "/shared/worker.token".into(),
+        cooldown_seconds: 60.0,
+    };
+    let task = myomesh_server::autoscale::spawn(h.state.clone(), cfg);
+    h.register(1).await;
+    let s = h.surface(ALICE).await;
+    h.job(ALICE, &s.id).await; // fits the live 1-rank pool: nothing submitted
+    tokio::time::sleep(Duration::from_millis(400)).await;
+    assert!(!log.exists());
+    let par = json!({"surface": s.id, "fibers": {"algorithm": "parallel", "level": 1}});
+    assert_eq!(h.post_json("/v1/jobs", ALICE, &par).await.status, StatusCode::CREATED);
+    let t = std::time::Instant::now();
+    while !log.exists() && t.elapsed() < Duration::from_secs(5) {
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    tokio::time::sleep(Duration::from_millis(400)).await;
+    let text = std::fs::read_to_string(&log).unwrap();
+    assert_eq!(
+        text, "--ntasks=8 pool.sbatch http://mesh:8080 /shared/worker.token\n",
+        "once per cooldown"
+    );
+    h.state.begin_shutdown();
+    task.await.unwrap();
+}
