@@ -39,7 +39,15 @@ mod settings;
 use watch::{Display, Mode, human_bytes};
 
 #[derive(Parser, Debug)]
-#[command(name = "myomesh", version, about = "Client of the myomesh meshing service")]
+#[command(
+    name = "myomesh",
+    version,
+    about = "Client of the myomesh meshing service",
+    after_help = "Settings: flags, else MYOMESH_SERVER / MYOMESH_TOKEN / MYOMESH_TOKEN_FILE, else \
+                  ~/.config/myomesh/config.toml (server, token_file).\n\
+                  Exit codes: 0 ok; 1 the job failed or was cancelled, or the server refused the \
+                  input (4xx); 2 usage; 3 the server is unreachable or failed (5xx)."
+)]
 struct Cli {
     /// Server base URL, e.g. http://127.0.0.1:8080 (else MYOMESH_SERVER, else the config file).
     #[arg(long, global = true)]
@@ -301,7 +309,8 @@ async fn submit(client: &Client, s: Submit, json: bool) -> Result<u8, Failure> {
             })),
         });
     }
-    let mode = if json { Mode::Quiet } else { Mode::for_stderr() };
+    // Progress goes to stderr also with --json: stdout carries only the final document.
+    let mode = Mode::for_stderr();
     let mut display = Display::new(mode);
     let surface = client.upload_surface(&s.stl).await?;
     display.note(&format!(

@@ -3,7 +3,7 @@
 
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
 use myomesh_client::{Client, ClientError};
-use myomesh_proto::api::{EventKind, JobEvent, JobInfo};
+use myomesh_proto::api::{EventKind, JobEvent, JobInfo, JobState};
 use std::collections::HashMap;
 use std::io::IsTerminal;
 use std::time::{Duration, Instant};
@@ -17,8 +17,6 @@ pub enum Mode {
     Lines,
     /// Every event as one JSON line on stdout; nothing on stderr but warnings.
     Json,
-    /// Nothing (for `--json` commands whose stdout is one final document).
-    Quiet,
 }
 
 impl Mode {
@@ -60,7 +58,7 @@ impl Display {
         match self.mode {
             Mode::Bars => self.mp.suspend(|| eprintln!("{msg}")),
             Mode::Lines => eprintln!("{msg}"),
-            Mode::Json | Mode::Quiet => {}
+            Mode::Json => {}
         }
     }
 
@@ -74,8 +72,15 @@ impl Display {
         }
         match &ev.kind {
             EventKind::State { state, reason } => {
-                if *state == myomesh_proto::api::JobState::Queued {
-                    self.percent = 0.0; // requeued: the next attempt starts over
+                match state {
+                    JobState::Queued => self.percent = 0.0, // requeued: the next attempt starts over
+                    JobState::Succeeded => {
+                        self.percent = 100.0;
+                        if let Some(b) = &self.overall {
+                            b.set_position(100);
+                        }
+                    }
+                    _ => {}
                 }
                 let why = reason.as_deref().map(|r| format!(" ({r})")).unwrap_or_default();
                 self.note(&format!("{} job {} {}{why}", self.tag(), ev.job_id, state.name()));
@@ -118,14 +123,15 @@ impl Display {
 
     /// Ends the bars (leaves them on screen).
     pub fn finish(&mut self) {
-        if let Some(b) = &self.overall {
-            b.finish();
-        }
+        let Some(overall) = self.overall.take() else { return };
+        overall.finish();
         for b in self.stages.values() {
             if !b.is_finished() {
                 b.abandon();
             }
         }
+        // indicatif leaves the cursor at the end of the last bar: what follows starts below.
+        eprintln!();
     }
 
     fn tag(&self) -> String {
