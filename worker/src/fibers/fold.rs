@@ -34,6 +34,8 @@ pub struct FoldParams {
     /// How far along the ring a grid corner may move to where the ring turns, in spacings
     /// of its boundary neighbours. Default 3.
     pub corner_reach: f64,
+    /// Sweeps of the node-wise max-min optimisation after the re-embedding. Default 20.
+    pub greedy_sweeps: usize,
 }
 
 impl Default for FoldParams {
@@ -44,6 +46,7 @@ impl Default for FoldParams {
             relax_sweeps: 2000,
             max_radius: usize::MAX,
             corner_reach: 3.0,
+            greedy_sweeps: 20,
         }
     }
 }
@@ -268,6 +271,7 @@ pub fn untangle_level(
         }
         r *= 2;
     }
+    greedy_untangle(s, nx, ny, p);
     let scale = mean_edge(&before, nx, ny).max(f64::MIN_POSITIVE);
     info.moved = s.iter().zip(&before).filter(|(a, b)| (*a - *b).norm() > 1e-9 * scale).count();
     let q = check_level(s, nx, ny, p, None);
@@ -395,6 +399,63 @@ fn invalid_quads_in(
     quads: &[(usize, usize)],
 ) -> Vec<(usize, usize)> {
     invalid_quads(s, nx, ny, p).into_iter().filter(|q| quads.contains(q)).collect()
+}
+
+/// Node-wise optimisation where re-embedding cannot help (next to a concave stretch of the
+/// ring, where barycentric positions leave the section): every interior node within two of
+/// an invalid quad tries positions on the lines towards the mean of its neighbours and towards
+/// each neighbour, and keeps the one that maximises the smallest corner sine of its four
+/// quads (the max-min untangling of Freitag & Plassmann, "Local optimization-based
+/// simplicial mesh untangling and improvement", 2000, on a discrete candidate set).
+fn greedy_untangle(s: &mut [Point2], nx: usize, ny: usize, p: &FoldParams) {
+    let sign = orientation(s, nx, ny);
+    let node_quality = |s: &[Point2], i: usize, j: usize| {
+        let mut m = f64::INFINITY;
+        for (qi, qj) in [(i - 1, j - 1), (i, j - 1), (i - 1, j), (i, j)] {
+            let q = quad(s, nx, qi, qj);
+            for c in 0..4 {
+                let (a, b) = (q[(c + 3) % 4] - q[c], q[(c + 1) % 4] - q[c]);
+                let l = a.norm() * b.norm();
+                m = m.min(if l > 0.0 { sign * cross2(b, a) / l } else { -1.0 });
+            }
+        }
+        m
+    };
+    for _ in 0..p.greedy_sweeps {
+        let bad = invalid_quads(s, nx, ny, p);
+        if bad.is_empty() {
+            return;
+        }
+        let mut nodes = Vec::new();
+        for &(qi, qj) in &bad {
+            for j in qj.saturating_sub(1)..(qj + 3).min(ny) {
+                for i in qi.saturating_sub(1)..(qi + 3).min(nx) {
+                    if i > 0 && j > 0 && i + 1 < nx && j + 1 < ny && !nodes.contains(&(i, j)) {
+                        nodes.push((i, j));
+                    }
+                }
+            }
+        }
+        for &(i, j) in &nodes {
+            let n = j * nx + i;
+            let old = s[n];
+            let mean = Point2::from(
+                (s[n - 1].coords + s[n + 1].coords + s[n - nx].coords + s[n + nx].coords) * 0.25,
+            );
+            let mut best = (node_quality(s, i, j), old);
+            let targets = [mean, s[n - 1], s[n + 1], s[n - nx], s[n + nx]];
+            for t in targets {
+                for f in [0.1, 0.25, 0.5, 0.75, 1.0] {
+                    s[n] = old + (t - old) * f;
+                    let q = node_quality(s, i, j);
+                    if q > best.0 {
+                        best = (q, s[n]);
+                    }
+                }
+            }
+            s[n] = best.1;
+        }
+    }
 }
 
 /// Quads (i, j) that are folded, degenerate, or have a corner below `min_sine`.
