@@ -201,7 +201,7 @@ fn fiber_job(spec: &JobSpec, f: &FiberSpec) -> Estimate {
     let unknowns = laplace_unknowns(&m, f);
     let laplace = unknowns.saturating_mul(k::BYTES_PER_UNKNOWN) / ranks;
     // Key fibers: traced every (fine + 1)-th fiber; the interior ones are streamlines.
-    let key = ((n.saturating_sub(1)) / (f.fine + 1) + 1) as u64;
+    let key = (n.saturating_sub(1) / f.fine.saturating_add(1) + 1) as u64;
     let key_grid = key.saturating_pow(2).saturating_mul(points * k::BYTES_PER_POINT);
     let length = (f.z_range[1] - f.z_range[0]).abs() * k::PATH_FACTOR;
     let steps = (length / f.step).clamp(1.0, f.max_steps.max(1) as f64 * 2.0);

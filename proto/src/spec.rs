@@ -435,7 +435,7 @@ impl FiberSpec {
         let [lo, hi] = self.z_range;
         let ok = c.finite("fibers.z_range[0]", lo) & c.finite("fibers.z_range[1]", hi);
         if ok && lo >= hi {
-            c.fail("fibers.z_range", format!("[{lo}, {hi}]"), "bottom < top");
+            c.fail("fibers.z_range", format!("[{lo}, {hi}]"), BELOW);
         }
         if self.algorithm == FiberAlgorithm::Parallel {
             self.check_parallel(c);
@@ -446,15 +446,18 @@ impl FiberSpec {
                 format!("an odd integer in [3, {}]", limits::FIBERS),
             );
         } else if self.fine > 0
-            && ((self.fibers - 1) % (self.fine + 1) != 0 || (self.fibers - 1) / (self.fine + 1) < 2)
+            && (self.fine >= self.fibers
+                || (self.fibers - 1) % (self.fine + 1) != 0
+                || (self.fibers - 1) / (self.fine + 1) < 2)
         {
             c.fail(
                 "fibers.fine",
                 self.fine,
                 format!(
-                    "m with (m + 1) dividing N − 1 = {} and at least 3 traced key fibers per direction \
-                     ((N − 1)/(m + 1) ≥ 2)",
-                    self.fibers - 1
+                    "fibers.fine + 1 must divide fibers.fibers − 1 = {} and leave at least 3 traced \
+                     key fibers per direction ((fibers.fibers − 1)/(fibers.fine + 1) ≥ 2): {}",
+                    self.fibers - 1,
+                    fine_choices(self.fibers)
                 ),
             );
         }
@@ -485,7 +488,6 @@ impl FiberSpec {
     }
 }
 
-/// A whole job as submitted: where the surface comes from and what to build from it.
 impl FiberSpec {
     /// The parallel algorithm's options. `fibers` is derived there
     /// ([`FiberSpec::fibers_with_boundary`]); the default 9 stands for "derived", any other
@@ -531,6 +533,7 @@ impl FiberSpec {
     }
 }
 
+/// A whole job as submitted: where the surface comes from and what to build from it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct JobSpec {
@@ -606,6 +609,42 @@ pub mod limits {
     pub const COORDINATE: f64 = 1e9;
 }
 
+/// What a reversed or empty range is told.
+const BELOW: &str = "the bottom must lie below the top";
+
+/// The values of `fibers.fine` that suit `fibers` fibers per direction.
+fn fine_choices(fibers: usize) -> String {
+    let ok: Vec<String> = (0..fibers)
+        .filter(|m| (fibers - 1) % (m + 1) == 0 && (fibers - 1) / (m + 1) >= 2)
+        .map(|m| m.to_string())
+        .collect();
+    format!("one of {}", ok.join(", "))
+}
+
+/// Every field path of a job spec (`mesh.slices`, `fibers.step`, …), taken from the
+/// serialized spec with every optional section present; messages name fields by these.
+pub fn field_paths() -> Vec<String> {
+    fn walk(prefix: &str, v: &serde_json::Value, out: &mut Vec<String>) {
+        if let serde_json::Value::Object(map) = v {
+            for (k, child) in map {
+                let path = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+                walk(&path, child, out);
+                out.push(path);
+            }
+        }
+    }
+    let mut spec = JobSpec::new("s");
+    spec.fibers = Some(FiberSpec::default());
+    spec.spline = Some(SplineSpec::default());
+    spec.layers = Some(LayersSpec::default());
+    let mut value = serde_json::to_value(&spec).expect("a spec always serializes");
+    // Optional fields serialize as null: give them a value so that they are listed.
+    value["surface_options"]["rotate"] = serde_json::json!([0, 0, 0]);
+    let mut out = Vec::new();
+    walk("", &value, &mut out);
+    out
+}
+
 struct Checker {
     errors: Vec<FieldError>,
 }
@@ -666,7 +705,7 @@ impl MeshSpec {
         let [lo, hi] = self.z_range;
         let ok = c.finite("mesh.z_range[0]", lo) & c.finite("mesh.z_range[1]", hi);
         if ok && lo >= hi {
-            c.fail("mesh.z_range", format!("[{lo}, {hi}]"), "bottom < top");
+            c.fail("mesh.z_range", format!("[{lo}, {hi}]"), BELOW);
         }
         c.range("mesh.slices", self.slices, limits::SLICES);
         c.range("mesh.points_per_ring", self.points_per_ring, limits::POINTS_PER_RING);
@@ -683,8 +722,8 @@ impl MeshSpec {
                 "mesh.points_per_ring",
                 self.points_per_ring,
                 format!(
-                    "at least 4·(grid − 1) = {} boundary points for a {}×{} grid, so that every \
-                     boundary grid node has its own boundary point",
+                    "at least 4·(mesh.grid − 1) = {} boundary points for a {}×{} grid, so that \
+                     every boundary grid node has its own boundary point",
                     4 * (self.grid - 1),
                     self.grid,
                     self.grid
@@ -728,11 +767,39 @@ impl JobSpec {
         self.mesh.check(&mut c);
         if let Some(f) = &self.fibers {
             f.check(&mut c);
+            // A step longer than an element's height skips elements: the tracer refuses it
+            // after meshing and solving; refuse it here, before any work.
+            let height = (f.z_range[1] - f.z_range[0])
+                / ((self.mesh.slices.max(2) - 1) as f64 * f.refinement.max(1) as f64);
+            if f.step.is_finite() && height.is_finite() && height > 0.0 && f.step > height {
+                c.fail(
+                    "fibers.step",
+                    f.step,
+                    format!(
+                        "at most the element height of the refined mesh, (top − bottom)/((mesh.slices \
+                         − 1)·fibers.refinement) = {height:.4}; a longer step skips elements"
+                    ),
+                );
+            }
+            // The 3D mesh of a fiber job spans the fibers' z-range; a different mesh.z_range
+            // would be ignored, so it is refused (the default counts as not given).
+            let z = self.mesh.z_range;
+            if z != MeshSpec::default().z_range && z != f.z_range {
+                c.fail(
+                    "mesh.z_range",
+                    format!("[{}, {}]", z[0], z[1]),
+                    format!(
+                        "in a fiber job the 3D mesh spans fibers.z_range = [{}, {}]; leave \
+                         mesh.z_range out or set it equal",
+                        f.z_range[0], f.z_range[1]
+                    ),
+                );
+            }
         }
         if let Some(sp) = &self.spline {
             let [lo, hi] = sp.z_range;
             if c.finite("spline.z_range[0]", lo) & c.finite("spline.z_range[1]", hi) && lo >= hi {
-                c.fail("spline.z_range", format!("[{lo}, {hi}]"), "bottom < top");
+                c.fail("spline.z_range", format!("[{lo}, {hi}]"), BELOW);
             }
             c.range("spline.rings", sp.rings, (4, 1000));
             c.range("spline.points", sp.points, (6, 1000));
@@ -747,7 +814,7 @@ impl JobSpec {
                     if c.finite(&format!("{name}[0]"), lo) & c.finite(&format!("{name}[1]"), hi)
                         && lo >= hi
                     {
-                        c.fail(name, format!("[{lo}, {hi}]"), "bottom < top");
+                        c.fail(name, format!("[{lo}, {hi}]"), BELOW);
                     }
                 }
             }
@@ -822,6 +889,32 @@ mod tests {
         let err = spec.validate().unwrap_err();
         assert_eq!(err.errors[0].field, "mesh.points_per_ring");
         assert!(err.errors[0].allowed.contains("80"));
+    }
+
+    #[test]
+    fn a_fiber_job_refuses_a_conflicting_mesh_z_range_and_a_step_longer_than_an_element() {
+        let mut spec = JobSpec::new("a.stl");
+        spec.fibers = Some(FiberSpec::default());
+        spec.validate().unwrap();
+        spec.mesh.z_range = spec.fibers.as_ref().unwrap().z_range;
+        spec.validate().unwrap();
+        spec.mesh.z_range = [50.0, 250.0];
+        let err = spec.validate().unwrap_err();
+        assert_eq!(err.errors[0].field, "mesh.z_range");
+        assert!(err.errors[0].allowed.contains("fibers.z_range = [72, 220]"), "{err}");
+        spec.mesh.z_range = MeshSpec::default().z_range;
+        spec.fibers.as_mut().unwrap().step = 50.0;
+        let err = spec.validate().unwrap_err();
+        assert_eq!(err.errors[0].field, "fibers.step");
+        assert!(err.errors[0].allowed.contains("1.7619"), "{err}");
+    }
+
+    #[test]
+    fn field_paths_list_every_field() {
+        let paths = field_paths();
+        for p in ["mesh.slices", "fibers.fine", "layers.fat_thickness", "surface_options.rotate"] {
+            assert!(paths.iter().any(|x| x == p), "{p} missing");
+        }
     }
 
     #[test]

@@ -134,7 +134,7 @@ pub enum StlError {
     /// record or the line of its `facet` keyword.
     #[error(
         "triangle {triangle} ({location}) has zero area (its vertices coincide or are \
-         collinear); remove it, or read with drop_degenerate to skip such triangles"
+         collinear); remove it, or skip such triangles (surface_options.drop_degenerate)"
     )]
     Degenerate { triangle: usize, location: Location },
 }

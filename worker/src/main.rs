@@ -5,17 +5,14 @@
 //! `demo` (a generated muscle end to end) and `synth` (write a generated muscle surface).
 //! The interface of `mesh3d` is stable: scripts depend on it.
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
 use myomesh_proto::spec::{
     Domain, ElementOrder, FiberAlgorithm, FiberSpec, FlowBoundary, GradientSource, Integrator,
     JobSpec, MeshSpec, MultipleLoops, Triangulation,
 };
 use myomesh_worker::job::{self, JobOutput};
-use myomesh_worker::progress::{Progress, Stage};
 use myomesh_worker::{prepare, study, synth};
-use std::cell::Cell;
-use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
@@ -24,12 +21,20 @@ use std::time::Instant;
 mod extra;
 #[path = "cli/toolbox.rs"]
 mod toolbox;
+#[path = "cli/checks.rs"]
+mod checks;
+#[path = "cli/display.rs"]
+mod display;
+#[path = "cli/exit.rs"]
+mod exit;
+use display::Display;
 
 #[derive(Parser, Debug)]
 #[command(
     name = "myomesh-worker",
     version,
-    about = "Structured hexahedral muscle meshes from STL surfaces"
+    about = "Structured hexahedral muscle meshes from STL surfaces",
+    after_help = exit::HELP
 )]
 struct Cli {
     /// Print nothing but errors.
@@ -45,6 +50,7 @@ enum Command {
     Toolbox(toolbox::ToolCommand),
     /// Run a job spec (JSON); a relative surface path is relative to the spec file.
     Run {
+        /// The job spec (JSON; field paths and ranges in the spec reference).
         spec: PathBuf,
         /// Output directory.
         #[arg(long)]
@@ -182,8 +188,10 @@ enum Command {
     /// Fit a tubular B-spline surface to a z-range of the surface (seed 1.3.4–1.3.5) and
     /// sample it to a closed STL the mesher can use; writes OUT and OUT.json (seam, fit error).
     Spline {
+        /// The muscle surface (STL, ASCII or binary), long axis along z.
         #[arg(long)]
         surface: PathBuf,
+        /// Bottom and top of the fitted part, BOTTOM:TOP in surface units.
         #[arg(long, default_value = "70:222", value_parser = parse_range, allow_hyphen_values = true)]
         z_range: (f64, f64),
         /// periodic (C² seam), triple-wrap (the seed's trick) or plain (the seed's first fit).
@@ -195,15 +203,19 @@ enum Command {
         /// Points per ring.
         #[arg(long, default_value_t = 9)]
         points: usize,
+        /// Output STL (binary); OUT.json gets the fit report. Its folder is created.
         #[arg(long)]
         out: PathBuf,
     },
     /// Render a synthetic muscle into a stack of coloured PNG slices (a phantom for `images`).
     Phantom {
+        /// Synthetic shape: fusiform, elliptic, concave, tilted or grooved.
         #[arg(long, default_value = "fusiform")]
         shape: String,
+        /// Number of slice images, 2 to 2000.
         #[arg(long, default_value_t = 61)]
         slices: usize,
+        /// Output directory for slice_NNNN.png.
         #[arg(long)]
         out: PathBuf,
     },
@@ -231,16 +243,20 @@ enum Command {
         /// Build a plain tube from the contours instead of fitting a spline.
         #[arg(long)]
         no_spline: bool,
+        /// Output STL (binary); OUT.json gets the report. Its folder is created.
         #[arg(long)]
         out: PathBuf,
     },
     /// Muscle belly, tendon meshes conforming to it and the fat layer all around it; writes
     /// VTK and .bin files and layers.json.
     Layers {
+        /// The muscle surface (STL, ASCII or binary), long axis along z.
         #[arg(long)]
         surface: PathBuf,
+        /// Bottom and top of the muscle belly, BOTTOM:TOP in surface units.
         #[arg(long, default_value = "72:220", value_parser = parse_range, allow_hyphen_values = true)]
         muscle_z: (f64, f64),
+        /// Number of slices of the muscle mesh.
         #[arg(long, default_value_t = 21)]
         slices: usize,
         /// Distal tendon below the muscle, sharing its bottom slice.
@@ -258,19 +274,28 @@ enum Command {
         /// Element layers through the fat.
         #[arg(long, default_value_t = 4)]
         fat_layers: usize,
+        /// Slices of the muscle belly with several loops: error, or keep the largest.
+        #[arg(long, default_value = "error", value_parser = parse_loops)]
+        loops: MultipleLoops,
+        /// Output directory.
         #[arg(long)]
         out: PathBuf,
     },
     /// Euler vs RK4 on known streamlines, and the effect of "s"/"g" and r on fiber quality.
     FiberStudy {
+        /// The muscle surface (STL, ASCII or binary), long axis along z.
         #[arg(long)]
         surface: PathBuf,
+        /// Bottom and top of the fibers, BOTTOM:TOP in surface units.
         #[arg(long, default_value = "72:220", value_parser = parse_range, allow_hyphen_values = true)]
         z_range: (f64, f64),
+        /// N: N×N fibers per case (odd).
         #[arg(long, default_value_t = 17)]
         fibers: usize,
+        /// RK4 integration step of the fiber cases, surface units.
         #[arg(long, default_value_t = 0.1)]
         step: f64,
+        /// Output directory: fiber_study.csv and one folder per case.
         #[arg(long)]
         out: PathBuf,
     },
@@ -289,6 +314,10 @@ enum Command {
         /// Runs per workload.
         #[arg(long, default_value_t = 10)]
         repeat: usize,
+        /// Also time the serial fiber job with N × N fibers on z 72…220 (RK4 at h = 0.01 and
+        /// rk45, once each) and compare the two integrators' fibers.
+        #[arg(long, value_name = "N")]
+        fibers: Option<usize>,
     },
     /// Generate a muscle surface, mesh it and print where the results are.
     Demo {
@@ -311,6 +340,7 @@ enum Command {
         /// Rings along the muscle.
         #[arg(long, default_value_t = 120)]
         along: usize,
+        /// Output STL (binary). Its folder is created.
         #[arg(long)]
         out: PathBuf,
     },
@@ -334,7 +364,8 @@ struct MeshArgs {
     /// Grid nodes per direction in every slice.
     #[arg(long, default_value_t = 11)]
     grid: usize,
-    /// x of the plane that fixes the first ring's start point (default: its centroid).
+    /// x of the plane that fixes the first ring's start point (default: searched for the
+    /// start that suits all slices best).
     #[arg(long, allow_hyphen_values = true)]
     start_x: Option<f64>,
     /// Slices with several loops: error, or keep the largest.
@@ -378,6 +409,34 @@ fn parse_vec3(s: &str) -> Result<[f64; 3], String> {
     v.try_into().map_err(|_| format!("{s:?}: expected X,Y,Z"))
 }
 
+fn parse_algorithm(s: &str) -> Result<FiberAlgorithm, String> {
+    match s {
+        "serial" => Ok(FiberAlgorithm::Serial),
+        "parallel" => Ok(FiberAlgorithm::Parallel),
+        _ => Err(format!("{s:?}: use serial or parallel")),
+    }
+}
+
+/// `fibers --algorithm parallel`: the MPI world (one rank without mpirun), the job collective
+/// on all ranks; rank 0 prints the summary.
+fn parallel_fibers(quiet: bool, spec: &mut JobSpec, out: &Path, display: &Display) -> Result<()> {
+    use myomesh_worker::comm::{self, Comm};
+    if let Some(f) = spec.fibers.as_mut() {
+        f.fibers = f.fibers_with_boundary();
+    }
+    spec.validate()?;
+    let world = comm::world();
+    let single = comm::SingleRank;
+    let comm: &dyn Comm = world.as_deref().unwrap_or(&single);
+    let files = job::run_job(spec, Path::new("."), out, display, comm)?;
+    if comm.rank() == 0 && !quiet {
+        for f in &files {
+            println!("wrote {}", f.display());
+        }
+    }
+    Ok(())
+}
+
 fn parse_integrator(s: &str) -> Result<Integrator, String> {
     match s {
         "euler" => Ok(Integrator::Euler),
@@ -409,34 +468,6 @@ fn parse_element(s: &str) -> Result<ElementOrder, String> {
         "q2" => Ok(ElementOrder::Q2),
         _ => Err(format!("{s:?}: use q1 or q2")),
     }
-}
-
-fn parse_algorithm(s: &str) -> Result<FiberAlgorithm, String> {
-    match s {
-        "serial" => Ok(FiberAlgorithm::Serial),
-        "parallel" => Ok(FiberAlgorithm::Parallel),
-        _ => Err(format!("{s:?}: use serial or parallel")),
-    }
-}
-
-/// `fibers --algorithm parallel`: the MPI world (one rank without mpirun), the job collective
-/// on all ranks; rank 0 prints the summary.
-fn parallel_fibers(quiet: bool, spec: &mut JobSpec, out: &Path, display: &Display) -> Result<()> {
-    use myomesh_worker::comm::{self, Comm};
-    if let Some(f) = spec.fibers.as_mut() {
-        f.fibers = f.fibers_with_boundary();
-    }
-    spec.validate()?;
-    let world = comm::world();
-    let single = comm::SingleRank;
-    let comm: &dyn Comm = world.as_deref().unwrap_or(&single);
-    let files = job::run_job(spec, Path::new("."), out, display, comm)?;
-    if comm.rank() == 0 && !quiet {
-        for f in &files {
-            println!("wrote {}", f.display());
-        }
-    }
-    Ok(())
 }
 
 fn parse_vec2(s: &str) -> Result<[f64; 2], String> {
@@ -479,65 +510,46 @@ impl MeshArgs {
     }
 }
 
-/// Progress on stderr: a rewritten line on a terminal, one line per stage otherwise.
-struct Display {
-    quiet: bool,
-    tty: bool,
-    start: Instant,
-    last: Cell<Option<Stage>>,
-}
-
-impl Display {
-    fn new(quiet: bool) -> Display {
-        Display {
-            quiet,
-            tty: std::io::stderr().is_terminal(),
-            start: Instant::now(),
-            last: Cell::new(None),
-        }
-    }
-}
-
-impl Progress for Display {
-    fn report(&self, stage: Stage, done: usize, total: usize) {
-        if self.quiet {
-            return;
-        }
-        let t = self.start.elapsed().as_secs_f64();
-        let mut err = std::io::stderr().lock();
-        if self.tty {
-            let width = 30;
-            let filled = (done * width).checked_div(total).unwrap_or(width);
-            let bar: String = (0..width).map(|k| if k < filled { '#' } else { '.' }).collect();
-            let _ = write!(err, "\r{:>8} [{bar}] {done}/{total}  {t:6.2} s", stage.name());
-            if done == total {
-                let _ = writeln!(err);
-            }
-        } else if done == total && self.last.get() != Some(stage) {
-            let _ = writeln!(err, "{:>8} done ({done}) at {t:.3} s", stage.name());
-            self.last.set(Some(stage));
-        }
-    }
-}
-
 fn main() -> ExitCode {
-    let cli = Cli::parse();
-    match run(&cli) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            // The chain of causes, each printed once: wrappers often already quote their source.
-            let mut msg = e.to_string();
-            for cause in e.chain().skip(1) {
-                let c = cause.to_string();
-                if !msg.contains(&c) {
-                    msg.push_str(": ");
-                    msg.push_str(&c);
-                }
+    use clap::{CommandFactory, FromArgMatches};
+    // Numbers may be negative everywhere (`--step -1` is refused by the validator with a
+    // message, not by the parser as an unknown flag).
+    let command = Cli::command().mut_subcommands(|c| c.allow_negative_numbers(true));
+    let matches = command.clone().get_matches();
+    let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
+    let name = matches.subcommand_name().unwrap_or("").to_string();
+    let out = matches
+        .subcommand()
+        .and_then(|(_, m)| m.try_get_one::<PathBuf>("out").ok().flatten().cloned());
+    let names =
+        if name == "run" { exit::Names::spec() } else { exit::Names::command(&command, &name) };
+    exit::install_panic_hook();
+    checks::QUIET.store(cli.quiet, std::sync::atomic::Ordering::Relaxed);
+    let snapshot = out.as_deref().map(|o| checks::Snapshot::take(&name, o));
+    let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        if let Some(o) = &out {
+            checks::out_path(&name, o)?;
+        }
+        run(&cli)
+    }));
+    let code = match result {
+        Ok(Ok(())) => return exit::Code::Ok.into(),
+        Ok(Err(e)) => {
+            eprintln!("error: {}", exit::render(&e, &names));
+            exit::classify(&e)
+        }
+        // The panic hook printed the message.
+        Err(_) => exit::Code::Internal,
+    };
+    if code != exit::Code::Partial {
+        if let Some(s) = &snapshot {
+            let removed = s.clean_up(&name);
+            if !removed.is_empty() && !cli.quiet {
+                eprintln!("removed the {} partial output file(s) of the failed run", removed.len());
             }
-            eprintln!("error: {msg}");
-            ExitCode::FAILURE
         }
     }
+    code.into()
 }
 
 fn run(cli: &Cli) -> Result<()> {
@@ -545,10 +557,12 @@ fn run(cli: &Cli) -> Result<()> {
     match &cli.command {
         Command::Run { spec, out } => {
             let text = std::fs::read_to_string(spec)
-                .with_context(|| format!("cannot read {}", spec.display()))?;
-            let job = JobSpec::from_json(&text)
-                .with_context(|| format!("{} is not a valid job spec", spec.display()))?;
+                .map_err(|e| exit::input(format!("cannot read {}: {e}", spec.display())))?;
+            let job = JobSpec::from_json(&text).map_err(|e| {
+                exit::input(format!("{} is not a valid job spec: {e}", spec.display()))
+            })?;
             let base = spec.parent().unwrap_or(Path::new("."));
+            checks::job(&job, base, Some(out))?;
             if job.fibers.is_some() {
                 let output = job::run_fibers(&job, base, out, &display)?;
                 summarize_fibers(cli.quiet, &output);
@@ -560,6 +574,7 @@ fn run(cli: &Cli) -> Result<()> {
         Command::Pool(args) => myomesh_worker::pool::run(args)?,
         Command::Mesh3d { mesh, triangulation, domain, improve, out } => {
             let spec = mesh.spec(*triangulation, *domain, *improve);
+            checks::job(&spec, Path::new("."), Some(out))?;
             let output = job::run(&spec, Path::new("."), out, &display)?;
             summarize(cli.quiet, &output);
         }
@@ -606,6 +621,7 @@ fn run(cli: &Cli) -> Result<()> {
                 max_steps: *max_steps,
                 ..FiberSpec::default()
             });
+            checks::job(&spec, Path::new("."), Some(out))?;
             if *algorithm == FiberAlgorithm::Parallel {
                 parallel_fibers(cli.quiet, &mut spec, out, &display)?;
                 return Ok(());
@@ -615,6 +631,7 @@ fn run(cli: &Cli) -> Result<()> {
         }
         Command::Study { mesh, with_improve, repeat, out } => {
             let base = mesh.spec(Triangulation::Fan, Domain::Circle2, false);
+            checks::job(&base, Path::new("."), Some(out))?;
             let rows = study::run(&base, *with_improve, (*repeat).max(1), &|line| {
                 if !cli.quiet {
                     eprintln!("{line}");
@@ -628,6 +645,13 @@ fn run(cli: &Cli) -> Result<()> {
             myomesh_proto::atomic::write_file(&svg, study::svg(&rows).as_bytes())?;
             println!("{}", study::table(&rows));
             println!("wrote {} and {}", csv.display(), svg.display());
+            let failed = rows.iter().filter(|r| r.error.is_some()).count();
+            if failed > 0 {
+                return Err(exit::partial(format!(
+                    "{failed} of {} combinations failed (see the table)",
+                    rows.len()
+                )));
+            }
         }
         Command::Surface {
             surface,
@@ -639,6 +663,13 @@ fn run(cli: &Cli) -> Result<()> {
             align_z,
             out,
         } => {
+            // The same validator as run/mesh3d for the same values.
+            let mut spec = JobSpec::new(surface.to_string_lossy());
+            spec.surface_options.scale = *scale;
+            spec.surface_options.translate = translate.unwrap_or([0.0; 3]);
+            spec.surface_options.rotate = *rotate;
+            spec.validate()?;
+            checks::surface(surface, out)?;
             let params = prepare::PrepareParams {
                 scale: *scale,
                 translate: translate.unwrap_or([0.0; 3]),
@@ -685,6 +716,7 @@ fn run(cli: &Cli) -> Result<()> {
             heads,
             fat_thickness,
             fat_layers,
+            loops,
             out,
         } => extra::layers_cmd(
             cli.quiet,
@@ -697,18 +729,23 @@ fn run(cli: &Cli) -> Result<()> {
                 heads: *heads,
                 fat_thickness: *fat_thickness,
                 fat_layers: *fat_layers,
+                loops: *loops,
                 out: out.clone(),
             },
         )?,
         Command::FiberStudy { surface, z_range, fibers, step, out } => {
             extra::fiber_study(surface, *z_range, *fibers, *step, out)?
         }
-        Command::Bench { surface, atlas, laplace, repeat } => {
+        Command::Bench { surface, atlas, laplace, repeat, fibers } => {
             let spec = JobSpec::new(surface.to_string_lossy());
+            checks::job(&spec, Path::new("."), None)?;
             job::load_surface(&spec, Path::new("."))?;
             let mut rows = myomesh_worker::bench::mesher(&spec, *repeat);
             if let Some(a) = atlas {
                 rows.extend(myomesh_worker::bench::surface_repair(a, Some(surface), *repeat));
+            }
+            if let Some(n) = fibers {
+                rows.extend(myomesh_worker::bench::fibers(&spec, *n, 1));
             }
             println!("{}", myomesh_worker::bench::table(&rows));
             if *laplace {
@@ -723,16 +760,24 @@ fn run(cli: &Cli) -> Result<()> {
                     println!("{n:>12} {it:>11} {t:>10.3} {:>14.2}", t * 1e6 / n as f64);
                 }
             }
+            let failed = rows.iter().filter(|r| r.note.starts_with("failed")).count();
+            if failed > 0 {
+                return Err(exit::partial(format!(
+                    "{failed} of {} benchmarks failed (see the table)",
+                    rows.len()
+                )));
+            }
         }
         Command::Toolbox(t) => toolbox::run(cli.quiet, t)?,
         Command::Demo { shape, out } => demo(cli.quiet, shape, out, &display)?,
         Command::Synth { shape, around, along, out } => {
-            let s = synth::MuscleShape::named(shape).with_context(|| {
-                format!("unknown shape {shape:?}: use {}", synth::ALL_NAMES.join(", "))
+            let s = synth::MuscleShape::named(shape).ok_or_else(|| {
+                exit::input(format!(
+                    "--shape {shape}: unknown; use {}",
+                    synth::ALL_NAMES.join(", ")
+                ))
             })?;
-            if *around < 8 || *along < 3 {
-                bail!("--around must be ≥ 8 and --along ≥ 3 (got {around} and {along})");
-            }
+            checks::synth(*around, *along, out)?;
             let tris = s.triangles(synth::Resolution { around: *around, along: *along });
             myomesh_proto::stl::write_stl_file(out, &tris, myomesh_proto::stl::StlFormat::Binary)
                 .with_context(|| format!("cannot write {}", out.display()))?;
@@ -856,8 +901,8 @@ fn summarize(quiet: bool, output: &JobOutput) {
 }
 
 fn demo(quiet: bool, shape: &str, out: &Path, display: &Display) -> Result<()> {
-    let s = synth::MuscleShape::named(shape).with_context(|| {
-        format!("unknown shape {shape:?}: use {}", synth::PRESET_NAMES.join(", "))
+    let s = synth::MuscleShape::named(shape).ok_or_else(|| {
+        exit::input(format!("--shape {shape}: unknown; use {}", synth::PRESET_NAMES.join(", ")))
     })?;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let stl = out.join("muscle.stl");
@@ -868,6 +913,7 @@ fn demo(quiet: bool, shape: &str, out: &Path, display: &Display) -> Result<()> {
     // The belly, clear of the caps: 5 % of the length off each end.
     spec.mesh.z_range = [0.05 * s.length, 0.95 * s.length];
     spec.mesh.improve = true;
+    checks::job(&spec, Path::new("."), Some(out))?;
     let output = job::run(&spec, Path::new("."), out, display)?;
     if !quiet {
         println!("generated {shape} muscle surface: {}", stl.display());

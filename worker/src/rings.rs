@@ -54,7 +54,7 @@ pub enum SliceError {
     #[error(
         "slice {index} at z = {z}: the plane cuts the surface in {} loops (enclosed areas {}); \
          the muscle splits here (e.g. into two heads). Lower the top of the z-range below this \
-         z, or keep the largest loop with --loops largest",
+         z, or keep the largest loop (mesh.multiple_loops = largest)",
         areas.len(), format_areas(areas)
     )]
     MultipleLoops { index: usize, z: f64, areas: Vec<f64> },

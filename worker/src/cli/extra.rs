@@ -1,6 +1,7 @@
 //! The `spline`, `phantom`, `images`, `layers` and `fiber-study` commands: thin glue from
 //! flags to the library stages, results written atomically with a JSON report beside them.
 
+use super::{checks, exit};
 use anyhow::{Context, Result, bail};
 use myomesh_proto::quality::{LayerMeshReport, LayersReport, SplineFitReport};
 use myomesh_proto::spec::{FiberSpec, GradientSource, JobSpec, MeshSpec};
@@ -97,9 +98,15 @@ pub fn spline_cmd(
     out: &Path,
 ) -> Result<()> {
     let start = Instant::now();
-    if !(4..=1000).contains(&rings) || !(6..=1000).contains(&points) {
-        bail!("--rings must be in [4, 1000] and --points in [6, 1000] (got {rings} and {points})");
-    }
+    // The job spec's validator, for the same values as in a spec's `spline` section.
+    let mut spec = JobSpec::new(input.to_string_lossy());
+    spec.spline = Some(myomesh_proto::spec::SplineSpec {
+        z_range: [z.0, z.1],
+        rings,
+        points,
+        ..Default::default()
+    });
+    spec.validate()?;
     let surface = load(input)?;
     let params = SplineParams { method, rings, points, ..SplineParams::default() };
     let (s, report) = spline::fit_surface(&surface, z, &params)?;
@@ -119,11 +126,11 @@ pub fn spline_cmd(
 
 /// `phantom`: renders a synthetic muscle into a stack of coloured PNG slices.
 pub fn phantom_cmd(quiet: bool, shape: &str, slices: usize, out: &Path) -> Result<()> {
-    let s = synth::MuscleShape::named(shape).with_context(|| {
-        format!("unknown shape {shape:?}: use {}", synth::PRESET_NAMES.join(", "))
+    let s = synth::MuscleShape::named(shape).ok_or_else(|| {
+        exit::input(format!("--shape {shape}: unknown; use {}", synth::PRESET_NAMES.join(", ")))
     })?;
     if !(2..=2000).contains(&slices) {
-        bail!("--slices must be in [2, 2000] (got {slices})");
+        return Err(exit::input(format!("--slices {slices}: an integer in [2, 2000]")));
     }
     let params = imaging::PhantomParams { slices, ..imaging::PhantomParams::default() };
     let (images, stack) = imaging::phantom_stack(&s, &params)?;
@@ -133,13 +140,14 @@ pub fn phantom_cmd(quiet: bool, shape: &str, slices: usize, out: &Path) -> Resul
     }
     if !quiet {
         println!(
-            "wrote {} slices to {}: pixel size {} mm, slice thickness {} mm, z0 {} mm, origin {:?}",
+            "wrote {} slices to {}: pixel size {} mm, slice thickness {} mm, z0 {} mm, origin ({}, {})",
             images.len(),
             out.display(),
             stack.pixel_size,
             stack.slice_thickness,
             stack.z0,
-            stack.origin
+            stack.origin[0],
+            stack.origin[1]
         );
         println!(
             "extract with: myomesh-worker images --stack {} --pixel-size {} --slice-thickness {} --z0 {} --origin {},{} --out muscle.stl",
@@ -169,7 +177,15 @@ pub fn images_cmd(
 ) -> Result<()> {
     let start = Instant::now();
     if !(6..=1000).contains(&points) {
-        bail!("--points must be in [6, 1000] (got {points})");
+        return Err(exit::input(format!("--points {points}: an integer in [6, 1000]")));
+    }
+    if !(pixel_size.is_finite() && pixel_size > 0.0) {
+        return Err(exit::input(format!("--pixel-size {pixel_size}: a positive length in mm")));
+    }
+    if !(slice_thickness.is_finite() && slice_thickness > 0.0) {
+        return Err(exit::input(format!(
+            "--slice-thickness {slice_thickness}: a positive length in mm"
+        )));
     }
     let files = imaging::list_stack(&[stack_dir.to_path_buf()])?;
     let images = imaging::read_stack(&files)?;
@@ -221,6 +237,7 @@ pub struct LayersArgs {
     pub heads: Option<(f64, f64)>,
     pub fat_thickness: f64,
     pub fat_layers: usize,
+    pub loops: myomesh_proto::spec::MultipleLoops,
     pub out: PathBuf,
 }
 
@@ -244,6 +261,21 @@ fn layer_report(
 /// `layers`: the muscle belly, tendon meshes conforming to it, and the fat layer around it.
 pub fn layers_cmd(quiet: bool, a: &LayersArgs) -> Result<()> {
     let start = Instant::now();
+    let ls = myomesh_proto::spec::LayersSpec {
+        distal: a.distal.map(|z| [z.0, z.1]),
+        proximal: a.proximal.map(|z| [z.0, z.1]),
+        heads: a.heads.map(|z| [z.0, z.1]),
+        fat_thickness: a.fat_thickness,
+        fat_layers: a.fat_layers,
+    };
+    // The job spec's validator and resource guard, as for `run` with a `layers` section.
+    let mut job_spec = JobSpec::new(a.surface.to_string_lossy());
+    job_spec.mesh.z_range = [a.muscle_z.0, a.muscle_z.1];
+    job_spec.mesh.slices = a.slices;
+    job_spec.mesh.improve = true;
+    job_spec.mesh.multiple_loops = a.loops;
+    job_spec.layers = Some(ls.clone());
+    checks::job(&job_spec, Path::new("."), Some(&a.out))?;
     let surface = load(&a.surface)?;
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("cannot create {}", a.out.display()))?;
@@ -251,6 +283,7 @@ pub fn layers_cmd(quiet: bool, a: &LayersArgs) -> Result<()> {
         z_range: [z.0, z.1],
         slices,
         improve,
+        multiple_loops: a.loops,
         ..MeshSpec::default()
     };
     let muscle = pipeline::mesh3d(
@@ -272,13 +305,6 @@ pub fn layers_cmd(quiet: bool, a: &LayersArgs) -> Result<()> {
         None,
         vec![mfile, mbin],
     ));
-    let ls = myomesh_proto::spec::LayersSpec {
-        distal: a.distal.map(|z| [z.0, z.1]),
-        proximal: a.proximal.map(|z| [z.0, z.1]),
-        heads: a.heads.map(|z| [z.0, z.1]),
-        fat_thickness: a.fat_thickness,
-        fat_layers: a.fat_layers,
-    };
     let (meshes, warnings) = job::build_layers(&surface, &muscle, &ls, &a.out, ts)?;
     report.meshes.extend(meshes);
     report.warnings = warnings;
@@ -315,6 +341,22 @@ pub fn fiber_study(
     step: f64,
     out: &Path,
 ) -> Result<()> {
+    let spec_for = |gradient: GradientSource, r: usize| {
+        let mut spec = JobSpec::new(surface.to_string_lossy());
+        spec.mesh.improve = true;
+        spec.fibers = Some(FiberSpec {
+            z_range: [z.0, z.1],
+            fibers,
+            step,
+            refinement: r,
+            gradient,
+            ..FiberSpec::default()
+        });
+        spec
+    };
+    // Validated and priced before any work: the largest case is r = 3.
+    checks::job(&spec_for(GradientSource::Field, 3), Path::new("."), Some(out))?;
+    let mut failed = 0;
     let mut csv = String::from("case,h,euler_error,rk4_error\n");
     println!("Euler vs RK4 on the helix ∇p = (−y, x, 1), error at the top plane:");
     println!("{:>8} {:>14} {:>14}", "h", "Euler", "RK4");
@@ -335,17 +377,9 @@ pub fn fiber_study(
     );
     for gradient in [GradientSource::Solution, GradientSource::Field] {
         for r in [1, 2, 3] {
-            let mut spec = JobSpec::new(surface.to_string_lossy());
-            spec.mesh.improve = true;
-            spec.fibers = Some(FiberSpec {
-                z_range: [z.0, z.1],
-                fibers,
-                step,
-                refinement: r,
-                gradient,
-                ..FiberSpec::default()
-            });
-            let dir = out.join(format!("{gradient:?}-r{r}").to_lowercase());
+            let spec = spec_for(gradient, r);
+            let name = if gradient == GradientSource::Solution { "solution" } else { "field" };
+            let dir = out.join(format!("{name}-r{r}"));
             let g = if gradient == GradientSource::Solution { "s" } else { "g" };
             match job::run_fibers(&spec, Path::new("."), &dir, &Silent) {
                 Ok(o) => {
@@ -370,6 +404,7 @@ pub fn fiber_study(
                     ));
                 }
                 Err(e) => {
+                    failed += 1;
                     println!("{g:>9} {r:>3} failed: {e}");
                     csv.push_str(&format!("fibers,{g},{r},,,,,,\n"));
                 }
@@ -380,5 +415,8 @@ pub fn fiber_study(
     let path = out.join("fiber_study.csv");
     myomesh_proto::atomic::write_file(&path, csv.as_bytes())?;
     println!("wrote {}", path.display());
+    if failed > 0 {
+        return Err(exit::partial(format!("{failed} of 6 fiber cases failed (see the table)")));
+    }
     Ok(())
 }

@@ -83,26 +83,27 @@ fn two_heads_above_z_265() {
 fn three_boundary_points() {
     let dir = Scratch::new("three-points");
     let s = data("biceps_full.stl");
-    let err = fails(&mesh(s.to_str().unwrap(), &["--points-per-ring", "3"], &dir));
-    assert!(err.contains("points_per_ring"), "{err}");
+    let err = fails_with(&mesh(s.to_str().unwrap(), &["--points-per-ring", "3"], &dir), 1);
+    assert!(err.contains("--points-per-ring 3: an integer in [8, 100000]"), "{err}");
 }
 
 #[test]
 fn two_by_two_grid() {
     let dir = Scratch::new("grid2");
     let s = data("biceps_full.stl");
-    let err = fails(&mesh(s.to_str().unwrap(), &["--grid", "2"], &dir));
-    assert!(err.contains("grid"), "{err}");
+    let err = fails_with(&mesh(s.to_str().unwrap(), &["--grid", "2"], &dir), 1);
+    assert!(err.contains("--grid 2: an integer in [3, 2001]"), "{err}");
 }
 
 #[test]
 fn reversed_z_range_and_bad_numbers() {
     let dir = Scratch::new("reversed");
     let s = data("biceps_full.stl");
-    let err = fails(&mesh(s.to_str().unwrap(), &["--z-range", "200:100"], &dir));
-    assert!(err.contains("z_range"), "{err}");
+    let err = fails_with(&mesh(s.to_str().unwrap(), &["--z-range", "200:100"], &dir), 1);
+    assert!(err.contains("--z-range 200:100: the bottom must lie below the top"), "{err}");
+    assert!(!err.contains("z_range"), "a command speaks flags: {err}");
     let o = mesh(s.to_str().unwrap(), &["--z-range", "abc"], &dir);
-    assert!(!o.status.success());
+    assert_eq!(code(&o), 2, "a value that does not parse is a usage error");
     assert!(!stderr(&o).contains("panicked"));
 }
 
@@ -111,9 +112,11 @@ fn bad_job_spec() {
     let dir = Scratch::new("spec");
     let f = dir.path("spec.json");
     std::fs::write(&f, r#"{"surface": "x.stl", "mesh": {"grid": 1, "slices": 0}}"#).unwrap();
-    let err =
-        fails(&worker(&["run", f.to_str().unwrap(), "--out", dir.path("o").to_str().unwrap()]));
-    assert!(err.contains("mesh.grid") && err.contains("mesh.slices"), "{err}");
+    let err = fails_with(
+        &worker(&["run", f.to_str().unwrap(), "--out", dir.path("o").to_str().unwrap()]),
+        1,
+    );
+    assert!(err.contains("mesh.grid = 1") && err.contains("mesh.slices = 0"), "{err}");
     std::fs::write(&f, r#"{"surface": "x.stl", "mesh": {"grdi": 11}}"#).unwrap();
     let err =
         fails(&worker(&["run", f.to_str().unwrap(), "--out", dir.path("o").to_str().unwrap()]));
@@ -139,12 +142,13 @@ fn bad_fiber_options() {
         fails(&worker(&args))
     };
     let e = run(&["--fibers", "8"]);
-    assert!(e.contains("fibers.fibers") && e.contains("odd"), "{e}");
+    assert!(e.contains("--fibers 8: an odd integer in [3, 4097]"), "{e}");
     let e = run(&["--refinement", "0"]);
-    assert!(e.contains("fibers.refinement"), "{e}");
+    assert!(e.contains("--refinement 0: an integer in [1, 16]"), "{e}");
     // A step larger than the elements would skip elements: refused with both lengths.
     let e = run(&["--step", "50"]);
     assert!(e.contains("step") && e.contains("50"), "{e}");
     let e = run(&["--fibers", "9", "--fine", "2"]);
-    assert!(e.contains("fibers.fine"), "{e}");
+    assert!(e.contains("--fine 2:") && e.contains("one of 0, 1, 3"), "{e}");
+    assert!(!e.contains("fibers.fine"), "{e}");
 }

@@ -5,3 +5,4 @@ mod support;
 mod mesh3d;
 mod bad_input;
 mod commands;
+mod guards;

@@ -44,6 +44,30 @@ pub fn worker(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_myomesh-worker")).args(args).output().expect("the binary runs")
 }
 
+/// Runs the worker binary with `args` and extra environment variables.
+pub fn worker_env(args: &[&str], env: &[(&str, &str)]) -> Output {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_myomesh-worker"));
+    c.args(args);
+    for (k, v) in env {
+        c.env(k, v);
+    }
+    c.output().expect("the binary runs")
+}
+
+/// The exit code (the documented scheme: 0 ok, 1 bad input or refused, 2 usage, 3 internal,
+/// 4 output, 5 partly failed); a signal is a test failure.
+pub fn code(o: &Output) -> i32 {
+    o.status.code().unwrap_or_else(|| panic!("killed by a signal: {:?}", o.status))
+}
+
+/// Asserts a refusal with exit code `want` and no panic; returns stderr.
+pub fn fails_with(o: &Output, want: i32) -> String {
+    let err = fails(o);
+    assert_eq!(code(o), want, "exit code; stderr:\n{err}");
+    assert!(!err.contains("internal error"), "a bug surfaced:\n{err}");
+    err
+}
+
 /// stderr as text.
 pub fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
