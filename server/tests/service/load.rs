@@ -12,6 +12,13 @@ const POLLERS: usize = 200;
 const SUBSCRIBERS: usize = 50;
 const SECONDS: f64 = 5.0;
 
+/// Pause of each poller between two requests, ms (`MYOMESH_LOAD_THINK_MS`, default 50; 0 is
+/// a closed loop that measures saturation rather than latency).
+fn think() -> Duration {
+    let ms = std::env::var("MYOMESH_LOAD_THINK_MS").ok().and_then(|v| v.parse().ok()).unwrap_or(50);
+    Duration::from_millis(ms)
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 #[ignore = "a benchmark: run with --ignored --nocapture"]
 async fn status_polling_under_load() {
@@ -67,6 +74,7 @@ async fn status_polling_under_load() {
                     assert_eq!(r.status(), 200);
                     r.bytes().await.unwrap();
                     lat.push(t.elapsed().as_secs_f64() * 1e3);
+                    tokio::time::sleep(think()).await;
                 }
                 lat
             })
@@ -84,8 +92,9 @@ async fn status_polling_under_load() {
     all.sort_by(f64::total_cmp);
     let q = |f: f64| all[((all.len() as f64 * f) as usize).min(all.len() - 1)];
     println!(
-        "{POLLERS} pollers, {SUBSCRIBERS} SSE subscribers, {events} progress events in {SECONDS} s: \
+        "{POLLERS} pollers ({:?} pause), {SUBSCRIBERS} SSE subscribers, {events} progress events in {SECONDS} s: \
          {} status GETs ({:.0}/s), p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms; SSE {} bytes",
+        think(),
         all.len(),
         all.len() as f64 / SECONDS,
         q(0.5),
