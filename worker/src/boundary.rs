@@ -79,6 +79,17 @@ pub enum BoundaryError {
 /// there makes the hexahedra above and below it inverted or degenerate whatever the interior
 /// nodes do. Without grid corners (e.g. the polar scheme), x̂ is the first ring's centroid.
 pub fn sample(rings: &[Ring], params: &BoundaryParams) -> Result<Vec<BoundaryRing>, BoundaryError> {
+    sample_for_corners(rings, params, CORNER_TURN_TARGET)
+}
+
+/// [`sample`] with the corner turn that stops the per-slice drift of the start point (see
+/// [`sample_with_drift`]): `--improve` asks for sin 15° ([`IMPROVE_CORNER_TURN_TARGET`]),
+/// since its quality pass cannot open a grid corner that sits on a flat stretch.
+pub fn sample_for_corners(
+    rings: &[Ring],
+    params: &BoundaryParams,
+    corner_target: f64,
+) -> Result<Vec<BoundaryRing>, BoundaryError> {
     let m = params.points_per_ring;
     if m < 3 {
         return Err(BoundaryError::TooFewPoints(m));
@@ -94,7 +105,7 @@ pub fn sample(rings: &[Ring], params: &BoundaryParams) -> Result<Vec<BoundaryRin
     if params.grid_corners.is_empty() {
         return sample_from(rings, m, start);
     }
-    Ok(sample_with_drift(rings, m, start, &params.grid_corners))
+    Ok(sample_with_drift(rings, m, start, &params.grid_corners, corner_target))
 }
 
 /// Per-slice corner choice: the largest drift of the start point from the seed's
@@ -104,8 +115,13 @@ pub const MAX_DRIFT: f64 = 5.0;
 pub const DRIFT_STEP: f64 = 0.25;
 /// Drift candidates per slice on each side of the previous drift.
 const DRIFT_CANDIDATES: usize = 10;
-/// Corner turn (sine of the turning angle) that is good enough: sin 15°.
-pub const CORNER_TURN_TARGET: f64 = 0.258_819_045_102_520_76;
+/// Corner turn (sine of the turning angle) below which the default sampling drifts the start
+/// point: sin 1.15° (0.02), i.e. only where a corner is reflex or nearly straight (measured on
+/// the biceps: a target of sin 15° moved the corners on most slices and raised
+/// rel_length_std from 0.236 to 0.252).
+pub const CORNER_TURN_TARGET: f64 = 0.02;
+/// The corner turn target of `--improve`: sin 15°.
+pub const IMPROVE_CORNER_TURN_TARGET: f64 = 0.258_819_045_102_520_76;
 
 /// Like [`sample_from`], but every ring's points start a drift d_k (in spacings L/m) past the
 /// seed's continuation point, chosen per slice so that the grid-corner points turn convexly
@@ -113,13 +129,15 @@ pub const CORNER_TURN_TARGET: f64 = 0.258_819_045_102_520_76;
 /// quad no interior move can fix). d_k stays within [`DRIFT_STEP`] of d_{k−1} (the corners
 /// move continuously from slice to slice) and within ±[`MAX_DRIFT`]; among the candidates the
 /// one with the largest min(corner turn, [`CORNER_TURN_TARGET`]) wins, ties going to the
-/// smallest change and then the smallest drift, so slices whose corners already turn well
-/// keep the seed's points.
+/// smallest drift and then the smallest change, so slices whose corners already turn well
+/// keep (or return step by step to) the seed's points. Where no candidate in the step
+/// window reaches half the target, the whole drift window is searched.
 fn sample_with_drift(
     rings: &[Ring],
     m: usize,
     start: OnRing,
     corners: &[usize],
+    target: f64,
 ) -> Vec<BoundaryRing> {
     let mut out: Vec<BoundaryRing> = Vec::with_capacity(rings.len());
     let mut anchor_prev: Option<Point2> = None;
@@ -136,28 +154,28 @@ fn sample_with_drift(
             let step = DRIFT_STEP * (c as f64 - DRIFT_CANDIDATES as f64) / DRIFT_CANDIDATES as f64;
             let d = (drift + step).clamp(-MAX_DRIFT, MAX_DRIFT);
             let pts = equidistant(&ring.points, advance(&ring.points, anchor, d * h), m);
-            let score = corner_turn(&pts, corners).min(CORNER_TURN_TARGET);
+            let score = corner_turn(&pts, corners).min(target);
             let change = (d - drift).abs();
             let better = match &best {
                 None => true,
                 Some((bs, bc, bd, _)) => {
                     score > bs + 1e-12
                         || (score >= bs - 1e-12
-                            && (change < bc - 1e-12
-                                || (change <= bc + 1e-12 && d.abs() < bd.abs())))
+                            && (d.abs() < bd.abs() - 1e-12
+                                || (d.abs() <= bd.abs() + 1e-12 && change < bc - 1e-12)))
                 }
             };
             if better {
                 best = Some((score, change, d, pts));
             }
         }
-        if best.as_ref().is_some_and(|b| b.0 < 0.5 * CORNER_TURN_TARGET) {
+        if best.as_ref().is_some_and(|b| b.0 < 0.5 * target) {
             // Still a poor corner: search the whole drift window, continuity yields.
             let steps = (MAX_DRIFT / DRIFT_STEP * 2.0).ceil() as i64;
             for c in -steps..=steps {
                 let d = c as f64 * MAX_DRIFT / steps as f64;
                 let pts = equidistant(&ring.points, advance(&ring.points, anchor, d * h), m);
-                let score = corner_turn(&pts, corners).min(CORNER_TURN_TARGET);
+                let score = corner_turn(&pts, corners).min(target);
                 let change = (d - drift).abs();
                 if best.as_ref().is_some_and(|b| {
                     score > b.0 + 1e-12 || (score >= b.0 - 1e-12 && change < b.1 - 1e-12)
@@ -184,7 +202,7 @@ fn advance(pts: &[Point2], at: OnRing, dist: f64) -> OnRing {
     let n = pts.len();
     let len = |e: usize| (pts[(e + 1) % n] - pts[e]).norm();
     let total: f64 = (0..n).map(len).sum();
-    if !(total > 0.0) {
+    if total.is_nan() || total <= 0.0 {
         return at;
     }
     let mut left = dist.rem_euclid(total) + at.s * len(at.edge);

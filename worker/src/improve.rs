@@ -484,4 +484,119 @@ mod tests {
             assert!((g[k] - reg[k]).norm() < 1e-3, "node {k}: {:?}", g[k]);
         }
     }
+
+    /// A deterministic generator for the property tests.
+    fn rng(seed: u64) -> impl FnMut() -> f64 {
+        let mut r = SplitMix64(seed);
+        move || r.next_f64()
+    }
+
+    /// A regular grid with random interior displacements of up to `amp` edge lengths (large
+    /// amplitudes fold quads).
+    fn shaken(n: usize, amp: f64, rnd: &mut impl FnMut() -> f64) -> Vec<Point2> {
+        let mut g = grid(n);
+        for j in 1..n - 1 {
+            for i in 1..n - 1 {
+                g[j * n + i] += Vector2::new(rnd() - 0.5, rnd() - 0.5) * (2.0 * amp);
+            }
+        }
+        g
+    }
+
+    #[test]
+    fn improve_and_untangle_are_never_worse_on_random_grids() {
+        // Property test, fixed seed: neither step raises the count of invalid quads or lowers
+        // the smallest corner sine, and both untangle most folded grids completely.
+        let mut rnd = rng(42);
+        let (mut folded, mut fixed) = (0, 0);
+        for case in 0..150 {
+            let n = 4 + case % 7;
+            let amp = 0.1 + 0.7 * rnd();
+            let g = shaken(n, amp, &mut rnd);
+            let (bad0, min0) = measure::grid_state(&g, n);
+            for step in 0..2 {
+                let mut h = g.clone();
+                let p = ImproveParams::default();
+                if step == 0 {
+                    untangle_on_ring(&mut h, n, None, Domain::Square1, &p);
+                } else {
+                    improve(&mut h, n, &p);
+                }
+                let (bad, min) = measure::grid_state(&h, n);
+                assert!(bad <= bad0, "case {case} step {step}: {bad0} → {bad} invalid");
+                assert!(min >= min0, "case {case} step {step}: min sine {min0} → {min}");
+                if step == 0 && bad0 > 0 {
+                    folded += 1;
+                    fixed += (bad == 0) as usize;
+                }
+            }
+        }
+        assert!(folded > 30, "{folded} folded cases");
+        assert!(fixed * 10 >= folded * 9, "untangled {fixed} of {folded}");
+    }
+
+    /// A bean-shaped ring (concave on +y) of `m` points.
+    fn bean(m: usize) -> BoundaryRing {
+        let r = |a: f64| 10.0 * (1.0 - 0.8 * a.sin().max(0.0).powi(3)) * (1.0 + 0.3 * a.cos());
+        let points = (0..m)
+            .map(|k| {
+                // Phase π/4: the grid corners sit between the notch and the sides (a grid
+                // corner on the notch's reflex vertices is the boundary sampling's job, the
+                // per-slice drift of `boundary::sample`).
+                let a = std::f64::consts::FRAC_PI_4 + std::f64::consts::TAU * k as f64 / m as f64;
+                Point2::new(1.5 * r(a) * a.cos(), r(a) * a.sin())
+            })
+            .collect();
+        BoundaryRing { index: 0, z: 0.0, points }
+    }
+
+    #[test]
+    fn boundary_nodes_slide_exactly_on_the_ring_and_keep_their_order() {
+        // The pull-back of a concave slice, then untangling with sliding boundary nodes: every
+        // boundary node stays on the ring polygon, in order, and the grid gets valid.
+        use crate::harmonic::{self, HarmonicParams};
+        use crate::quadrangulate::{QuadParams, boundary_parameter, quadrangulate};
+        use crate::triangulate::{TriangulateParams, triangulate};
+        use myomesh_proto::spec::Triangulation;
+        for (m, n) in [(40, 11), (41, 11), (80, 11), (24, 7)] {
+            let ring = bean(m);
+            let tri =
+                triangulate(&ring, Triangulation::Fan, &TriangulateParams::default()).unwrap();
+            let map = harmonic::solve(&tri, Domain::Circle2, &HarmonicParams::default()).unwrap();
+            let (qg, _) =
+                quadrangulate(&ring, &map, Domain::Circle2, n, &QuadParams::default()).unwrap();
+            let mut g = qg.points.clone();
+            let (bad0, min0) = measure::grid_state(&g, n);
+            let p = ImproveParams::default();
+            improve_on_ring(&mut g, n, Some(&ring), Domain::Circle2, &p);
+            let (bad, min) = measure::grid_state(&g, n);
+            assert!(bad <= bad0 && min >= min0, "m = {m}: ({bad0}, {min0}) → ({bad}, {min})");
+            assert_eq!(bad, 0, "m = {m}");
+            // Boundary nodes on the polygon, in counter-clockwise order.
+            let mut ts = Vec::new();
+            for j in 0..n {
+                for i in 0..n {
+                    if let Some(t0) = boundary_parameter(Domain::Circle2, n, i, j, m) {
+                        let q = g[j * n + i];
+                        // Locate q on the polygon: the edge it lies on, and its parameter.
+                        let t = (0..m)
+                            .find_map(|e| {
+                                let (a, b) = (ring.points[e], ring.points[(e + 1) % m]);
+                                let s = (q - a).dot(&(b - a)) / (b - a).norm_squared();
+                                let off = (a + (b - a) * s - q).norm();
+                                ((-1e-9..=1.0 + 1e-9).contains(&s) && off < 1e-9)
+                                    .then_some(e as f64 + s)
+                            })
+                            .unwrap_or_else(|| panic!("m = {m}: node ({i}, {j}) is off the ring"));
+                        let b = (t0 * (4 * (n - 1)) as f64 / m as f64).round() as usize;
+                        ts.push((b, t));
+                    }
+                }
+            }
+            ts.sort_by_key(|x| x.0);
+            let turns = ts.windows(2).filter(|w| w[1].1 < w[0].1).count()
+                + (ts[0].1 < ts[ts.len() - 1].1) as usize;
+            assert_eq!(turns, 1, "m = {m}: boundary nodes out of order: {ts:?}");
+        }
+    }
 }

@@ -113,7 +113,12 @@ pub fn mesh3d(
         start_x: spec.start_x,
         grid_corners: grid_corner_points(spec.domain, spec.grid, spec.points_per_ring),
     };
-    let boundary = boundary::sample(&ring_list, &bparams)?;
+    let corner_target = if spec.improve {
+        boundary::IMPROVE_CORNER_TURN_TARGET
+    } else {
+        boundary::CORNER_TURN_TARGET
+    };
+    let boundary = boundary::sample_for_corners(&ring_list, &bparams, corner_target)?;
     timer.lap("boundary");
 
     if spec.improve && spec.domain == Domain::Circle1 {
@@ -128,10 +133,40 @@ pub fn mesh3d(
     timer.lap("slices");
 
     let grids: Vec<Vec<Point2>> = slices.iter().map(|s| s.points.clone()).collect();
-    let mesh = HexMesh::from_slices(spec.grid, &grids, &zs)?;
+    let mut mesh = HexMesh::from_slices(spec.grid, &grids, &zs)?;
     timer.lap("stack");
     progress.report(Stage::Quality, 0, 1);
-    let (quality, elements) = quality::evaluate(&mesh);
+    let (mut quality, mut elements) = quality::evaluate(&mesh);
+    if slices.iter().any(|s| s.base.is_some()) {
+        let reverted = keep_never_worse(&mut mesh, &slices, &zs, &mut quality, &mut elements)?;
+        if reverted > 0 {
+            warnings.push(format!(
+                "--improve: {reverted} slice(s) kept without the quality pass, where it would \
+                 have lowered the hexahedra's minimum scaled Jacobian"
+            ));
+        }
+    }
+    if quality.inverted_elements > 0 {
+        let bad: Vec<String> = quality
+            .slices
+            .iter()
+            .filter(|s| s.inverted_quads > 0)
+            .take(10)
+            .map(|s| format!("{} (z = {:.3})", s.index, s.z))
+            .collect();
+        warnings.push(format!(
+            "{} inverted element(s) remain (min scaled Jacobian {:.4}); slices with inverted \
+             quads: {}{}",
+            quality.inverted_elements,
+            quality.min_scaled_jacobian,
+            bad.join(", "),
+            if quality.slices.iter().filter(|s| s.inverted_quads > 0).count() > 10 {
+                ", …"
+            } else {
+                ""
+            }
+        ));
+    }
     timer.lap("quality");
     Ok(MeshResult {
         mesh,
@@ -241,6 +276,54 @@ pub struct SliceGrid {
     pub projected: usize,
     /// Quads left with a non-positive corner.
     pub remaining_invalid: usize,
+    /// Under `--improve`: the grid after untangling alone, the fallback if the quality pass
+    /// makes the stacked hexahedra worse.
+    pub base: Option<Vec<Point2>>,
+}
+
+/// The `--improve` guarantee on the stacked mesh: the quality pass works slice by slice and
+/// never worsens a slice's quads, but a hexahedron's scaled Jacobian also has the factor
+/// Δz/|d_k| of its node lines' tilt, which moves in neighbouring slices change. While the
+/// improved mesh has more inverted elements or a lower minimum scaled Jacobian than the
+/// untangled one, the two slices of its worst element go back to their untangled grids.
+/// Returns the number of reverted slices.
+fn keep_never_worse(
+    mesh: &mut HexMesh,
+    slices: &[SliceGrid],
+    zs: &[f64],
+    quality: &mut MeshQuality,
+    elements: &mut ElementQuality,
+) -> Result<usize, MeshError> {
+    let n = mesh.nx;
+    let base: Vec<Vec<Point2>> =
+        slices.iter().map(|s| s.base.clone().unwrap_or_else(|| s.points.clone())).collect();
+    let (bq, _) = quality::evaluate(&HexMesh::from_slices(n, &base, zs)?);
+    let mut grids: Vec<Vec<Point2>> = slices.iter().map(|s| s.points.clone()).collect();
+    let mut is_base = vec![false; grids.len()];
+    let mut reverted = 0;
+    while quality.inverted_elements > bq.inverted_elements
+        || quality.min_scaled_jacobian < bq.min_scaled_jacobian
+    {
+        let worst = (0..elements.scaled_jacobian.len())
+            .min_by(|&a, &b| elements.scaled_jacobian[a].total_cmp(&elements.scaled_jacobian[b]))
+            .unwrap_or(0);
+        let k = worst / ((n - 1) * (mesh.ny - 1));
+        let mut changed = false;
+        for s in [k, k + 1] {
+            if !is_base[s] {
+                grids[s] = base[s].clone();
+                is_base[s] = true;
+                reverted += 1;
+                changed = true;
+            }
+        }
+        if !changed {
+            break; // both slices are the untangled ones: this element is the base's
+        }
+        *mesh = HexMesh::from_slices(n, &grids, zs)?;
+        (*quality, *elements) = quality::evaluate(mesh);
+    }
+    Ok(reverted)
 }
 
 /// Meshes every slice, in parallel over the available cores; results in slice order.
@@ -310,6 +393,7 @@ pub fn mesh_slice(ring: &BoundaryRing, p: &SliceParams) -> Result<SliceGrid, Mes
         rejected: 0,
         projected: info.projected,
         remaining_invalid: 0,
+        base: None,
     };
     let seeded = |ip: &ImproveParams| ImproveParams {
         seed: ip.seed.wrapping_add(index as u64),
@@ -321,7 +405,12 @@ pub fn mesh_slice(ring: &BoundaryRing, p: &SliceParams) -> Result<SliceGrid, Mes
             Some(improve::untangle_on_ring(&mut points, p.n, Some(ring), p.domain, &seeded(ip)))
         }
         SliceImprove::Improve(ip) => {
-            Some(improve::improve_on_ring(&mut points, p.n, Some(ring), p.domain, &seeded(ip)))
+            let ip = seeded(ip);
+            let u = improve::untangle_on_ring(&mut points, p.n, Some(ring), p.domain, &ip);
+            out.base = Some(points.clone());
+            let mut r = improve::improve_on_ring(&mut points, p.n, Some(ring), p.domain, &ip);
+            r.untangle_moves += u.untangle_moves;
+            Some(r)
         }
     };
     if let Some(r) = r {
@@ -331,4 +420,56 @@ pub fn mesh_slice(ring: &BoundaryRing, p: &SliceParams) -> Result<SliceGrid, Mes
     out.remaining_invalid = crate::quality::inverted_quads(&points, p.n, p.n);
     out.points = points;
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::progress::Silent;
+    use crate::synth::{HARD_NAMES, MuscleShape, Resolution};
+
+    fn spec(shape: &MuscleShape, t: Triangulation, improve: bool) -> MeshSpec {
+        MeshSpec {
+            z_range: [0.05 * shape.length, 0.95 * shape.length],
+            slices: 21,
+            triangulation: t,
+            improve,
+            ..MeshSpec::default()
+        }
+    }
+
+    #[test]
+    fn hard_shapes_mesh_without_inverted_elements() {
+        // Issue 9: the generated hard muscles (kidney with a horn and a notch, deep groove,
+        // strong bend, waist, turning section), coarse: 0 inverted with the defaults and with
+        // --improve, and --improve never worse than the default.
+        for name in HARD_NAMES {
+            let shape = MuscleShape::named(name).unwrap();
+            let surface = shape.surface(Resolution { around: 64, along: 61 });
+            for t in [Triangulation::Fan, Triangulation::Cdt] {
+                let p = MeshParams::default();
+                let base = mesh3d(&surface, &spec(&shape, t, false), &p, &Silent).unwrap();
+                let imp = mesh3d(&surface, &spec(&shape, t, true), &p, &Silent).unwrap();
+                let (b, q) = (&base.quality, &imp.quality);
+                assert_eq!(b.inverted_elements, 0, "{name} + {t}: {:?}", base.warnings);
+                assert_eq!(q.inverted_elements, 0, "{name} + {t} --improve");
+                assert!(q.min_scaled_jacobian >= b.min_scaled_jacobian, "{name} + {t}");
+                assert!(base.warnings.iter().all(|w| !w.contains("inverted")));
+            }
+        }
+    }
+
+    #[test]
+    fn the_seed_pull_back_is_kept_without_untangling() {
+        // --no-untangle: the grids are the pull-back; a concave shape then has inverted
+        // elements and a warning that says so, which the default removes.
+        let shape = MuscleShape::named("deep-groove").unwrap();
+        let surface = shape.surface(Resolution { around: 64, along: 61 });
+        let mut s = spec(&shape, Triangulation::Cdt, false);
+        s.untangle = false;
+        let raw = mesh3d(&surface, &s, &MeshParams::default(), &Silent).unwrap();
+        assert!(raw.quality.inverted_elements > 0, "{:?}", raw.quality.inverted_elements);
+        assert!(raw.warnings.iter().any(|w| w.contains("inverted element")), "{:?}", raw.warnings);
+        assert_eq!(raw.untangle_moves, 0);
+    }
 }

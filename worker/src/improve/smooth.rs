@@ -13,6 +13,9 @@
 //! only when their patch is below the target: the boundary points stay equidistant where
 //! nothing needs fixing.
 
+// `!(x > y)` is deliberate: unlike `x <= y` it also rejects NaN.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use super::measure::{PatchState, patch_shape_energy, patch_size, patch_state};
 use super::slide::Slider;
 use crate::geom::{Point2, Vector2};

@@ -17,6 +17,9 @@
 //! does or a sweep changes nothing; then the neighbourhood grows by one ring of nodes, up to
 //! `max_radius`.
 
+// `!(x > y)` is deliberate: unlike `x <= y` it also rejects NaN.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use super::measure::{
     PatchState, corner_jacobians, patch_size, patch_state, quad_corners, quad_min_sine,
 };
@@ -26,11 +29,12 @@ use crate::geom::{Point2, Vector2};
 /// Tunables of the untangler.
 #[derive(Debug, Clone, PartialEq)]
 pub struct UntangleParams {
-    /// A quad needs work when a corner sine is below this (sin 3°: nearly flat corners make
-    /// nearly degenerate hexahedra, issue 9 measured 0.007 on the biceps).
+    /// A quad needs work when a corner sine is below this (sin 1°: nearly flat corners make
+    /// nearly degenerate hexahedra, issue 9 measured 0.007 on the biceps; sin 3° moved so
+    /// many nodes on the biceps that rel_length_std rose from 0.236 to 0.257).
     pub trigger_sine: f64,
-    /// Target corner Jacobian β relative to the squared local edge length (sin 6°): enough
-    /// margin that later small moves keep the corner valid.
+    /// Target corner Jacobian β relative to the squared local edge length (sin 3°): a margin
+    /// so that later small moves keep the corner valid.
     pub target_sine: f64,
     /// Upper bound of sweeps over the active nodes.
     pub max_sweeps: usize,
@@ -45,8 +49,8 @@ pub struct UntangleParams {
 impl Default for UntangleParams {
     fn default() -> Self {
         UntangleParams {
-            trigger_sine: 0.052_335_956_242_943_83,
-            target_sine: 0.104_528_463_267_653_47,
+            trigger_sine: 0.017_452_406_437_283_51,
+            target_sine: 0.052_335_956_242_943_83,
             max_sweeps: 60,
             max_radius: 4,
             slide_samples: 24,
