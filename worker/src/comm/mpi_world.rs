@@ -37,6 +37,46 @@ fn tag(t: u16) -> i32 {
     i32::from(t)
 }
 
+/// Tag of the internal synchronisation messages (outside the u16 range of user tags).
+const SYNC_TAG: i32 = 1 << 17;
+
+impl MpiComm {
+    /// Waits until a message from `from` with tag `t` is there, sleeping between probes
+    /// (50 µs doubling to 2 ms) instead of spinning: with more ranks than cores (8 or 64 ranks
+    /// on 2 cores) Open MPI's busy-waiting ranks would take the CPU from the ones working.
+    fn wait_for(&self, from: usize, t: i32) {
+        let p = self.comm.process_at_rank(from as i32);
+        let mut pause = std::time::Duration::from_micros(50);
+        while p.immediate_probe_with_tag(t).is_none() {
+            std::thread::sleep(pause);
+            pause = (pause * 2).min(std::time::Duration::from_millis(2));
+        }
+    }
+
+    /// A barrier that sleeps while it waits (see [`MpiComm::wait_for`]): every rank reports
+    /// to rank 0, rank 0 releases them. Called before every collective, so the collective
+    /// itself finds all ranks ready.
+    fn settle(&self) {
+        let n = self.size();
+        if n == 1 {
+            return;
+        }
+        if self.rank() == 0 {
+            for r in 1..n {
+                self.wait_for(r, SYNC_TAG);
+                let _ = self.comm.process_at_rank(r as i32).receive_vec_with_tag::<u8>(SYNC_TAG);
+            }
+            for r in 1..n {
+                self.comm.process_at_rank(r as i32).send_with_tag(&[1u8][..], SYNC_TAG);
+            }
+        } else {
+            self.comm.process_at_rank(0).send_with_tag(&[1u8][..], SYNC_TAG);
+            self.wait_for(0, SYNC_TAG);
+            let _ = self.comm.process_at_rank(0).receive_vec_with_tag::<u8>(SYNC_TAG);
+        }
+    }
+}
+
 impl Comm for MpiComm {
     fn rank(&self) -> usize {
         self.comm.rank() as usize
@@ -45,9 +85,11 @@ impl Comm for MpiComm {
         self.comm.size() as usize
     }
     fn barrier(&self) {
+        self.settle();
         self.comm.barrier();
     }
     fn broadcast(&self, root: usize, data: &mut Vec<u8>) {
+        self.settle();
         let p = self.comm.process_at_rank(root as i32);
         let mut len = data.len() as u64;
         p.broadcast_into(&mut len);
@@ -60,12 +102,14 @@ impl Comm for MpiComm {
         self.comm.process_at_rank(to as i32).send_with_tag(data, tag(t));
     }
     fn recv(&self, from: usize, t: u16) -> Vec<u8> {
+        self.wait_for(from, tag(t));
         self.comm.process_at_rank(from as i32).receive_vec_with_tag::<u8>(tag(t)).0
     }
     fn all_reduce(&self, values: &mut [f64], op: ReduceOp) {
         if values.is_empty() {
             return;
         }
+        self.settle();
         let send = values.to_vec();
         let op = match op {
             ReduceOp::Sum => SystemOperation::sum(),
@@ -80,6 +124,7 @@ impl Comm for MpiComm {
         let mut padded = Vec::with_capacity(data.len() + 1);
         padded.push(0u8);
         padded.extend_from_slice(data);
+        self.settle();
         let n = self.size();
         let mut counts = vec![0i32; n];
         self.comm.all_gather_into(&(padded.len() as i32), &mut counts[..]);
@@ -102,6 +147,7 @@ impl Comm for MpiComm {
             .collect()
     }
     fn first(&self, n: usize) -> Option<Box<dyn Comm>> {
+        self.settle();
         let color = if self.rank() < n { Color::with_value(0) } else { Color::undefined() };
         let sub = self.comm.split_by_color(color)?;
         Some(Box::new(MpiComm { comm: sub, universe: self.universe.clone() }))
@@ -120,7 +166,10 @@ impl Comm for MpiComm {
                 .collect();
             let received: Vec<Vec<u8>> = from
                 .iter()
-                .map(|&r| self.comm.process_at_rank(r as i32).receive_vec_with_tag::<u8>(tag(t)).0)
+                .map(|&r| {
+                    self.wait_for(r, tag(t));
+                    self.comm.process_at_rank(r as i32).receive_vec_with_tag::<u8>(tag(t)).0
+                })
                 .collect();
             for r in requests {
                 r.wait();

@@ -9,6 +9,7 @@ use crate::boundary::{self, BoundaryParams, BoundaryRing};
 use crate::comm::{Comm, ReduceOp, bytes_to_f64s, f64s_to_bytes};
 use crate::fibers::FiberGrid;
 use crate::geom::{Point2, Point3};
+use crate::improve::{self, ImproveParams};
 use crate::job::JobError;
 use crate::laplace::{self, Boundary, Element, LaplaceParams, Potential};
 use crate::pipeline::{self, MeshParams, SliceImprove, SliceParams};
@@ -184,20 +185,18 @@ fn refine_and_mesh(
     if let Some(e) = err {
         return Err(e);
     }
+    let mut border = border;
+    convex_corners(ctx, &mut border)?;
     ctx.injected(place.rank, place.level, "mesh")?;
     let params = MeshParams::default();
-    let improve = if ctx.spec.improve_mesh {
-        SliceImprove::Improve(params.improve.clone())
-    } else if ctx.mesh.untangle {
-        SliceImprove::Untangle(params.improve.clone())
-    } else {
-        SliceImprove::None
-    };
+    // The slices are meshed without improvement, which then runs with the boundary nodes
+    // fixed: they are the border points shared with the neighbouring subdomains (the
+    // serial mesher lets them slide along the ring, which would break conformity).
     let sp = SliceParams {
         method: ctx.mesh.triangulation,
         domain: ctx.mesh.domain,
         n: border.n,
-        improve,
+        improve: SliceImprove::None,
         params: &params,
     };
     let mut grids = Vec::with_capacity(border.z.len());
@@ -219,6 +218,15 @@ fn refine_and_mesh(
             }
             Err(e) => return Err(e.to_string()),
         };
+        let mut g = g;
+        let ip =
+            ImproveParams { seed: ctx.mesh.seed.wrapping_add(k as u64), ..params.improve.clone() };
+        if ctx.spec.improve_mesh {
+            improve::untangle_on_ring(&mut g.points, border.n, None, ctx.mesh.domain, &ip);
+            improve::improve_on_ring(&mut g.points, border.n, None, ctx.mesh.domain, &ip);
+        } else if ctx.mesh.untangle {
+            improve::untangle_on_ring(&mut g.points, border.n, None, ctx.mesh.domain, &ip);
+        }
         grids.push(g.points);
     }
     if std::env::var("MYOMESH_DEBUG").is_ok() {
@@ -248,6 +256,48 @@ fn refine_and_mesh(
     }
     let mesh = HexMesh::from_slices(border.n, &grids, &border.z).map_err(|e| e.to_string())?;
     Ok((border, mesh))
+}
+
+/// Sine of the turn at `p` from `a` to `e` (positive: convex for a counter-clockwise ring).
+fn turn(a: Point2, p: Point2, e: Point2) -> f64 {
+    let (u, w) = ((p - a).normalize(), (e - p).normalize());
+    u.x * w.y - u.y * w.x
+}
+
+/// A grid corner between two surface faces (a muscle corner) whose ring turns reflexly or
+/// straight there would fold its corner quad whatever the interior nodes do (its two edges are
+/// boundary edges): such a corner moves to the cross-section vertex near it that turns most
+/// convexly (within half the distance to its ring neighbours). Only muscle corners move: they
+/// belong to this subdomain alone.
+fn convex_corners(ctx: &Context, b: &mut Border) -> Result<(), String> {
+    let m = b.n - 1;
+    let len = 4 * m;
+    // Corner c at ring index c·m; the faces before and after it in ring order.
+    let faces = [(0, 2), (2, 1), (1, 3), (3, 0)];
+    for (c, &(before, after)) in faces.iter().enumerate() {
+        if !(b.surface[before] && b.surface[after]) {
+            continue;
+        }
+        let at = c * m;
+        for k in 0..b.z.len() {
+            let ring = &b.rings[k];
+            let (a, p, e) = (ring[(at + len - 1) % len], ring[at], ring[(at + 1) % len]);
+            let here = turn(a, p, e);
+            if here > 0.05 {
+                continue;
+            }
+            let reach = 0.5 * (a - p).norm().min((e - p).norm());
+            let poly = ctx.section(b.z[k])?;
+            let best = poly
+                .iter()
+                .copied()
+                .filter(|v| (v - p).norm() <= reach)
+                .map(|v| (turn(a, v, e), v))
+                .fold((here, p), |x, y| if y.0 > x.0 { y } else { x });
+            b.rings[k][at] = best.1;
+        }
+    }
+    Ok(())
 }
 
 /// Step 02 (partition): rank 0 receives every subdomain mesh and stacks the level's global

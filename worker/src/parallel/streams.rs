@@ -479,6 +479,9 @@ fn trace_stage(
             max_steps: ctx.spec.max_steps,
             planes: Some(EndPlanes { z_bottom: zb, z_top: zt }),
             threads: 1,
+            // Subdomain meshes have very short edges at their corners (a 180° boundary angle
+            // in a grid corner); the step need not resolve them (the original never checks).
+            allow_large_step: true,
             ..TraceParams::default()
         };
         let lines = trace::trace(f.as_ref(), &seeds, &params).map_err(|e| e.to_string())?;
