@@ -88,7 +88,7 @@ pub fn run(args: &PoolArgs) -> Result<(), PoolError> {
     let rt = runtime(comm.rank())?;
     watch_sigterm(&rt, shutdown.clone());
     if comm.rank() != 0 {
-        return follow(comm, args);
+        return follow(comm, args, &shutdown);
     }
     let leader = match leader::Leader::new(args, comm.size(), rt.handle().clone(), shutdown) {
         Ok(l) => l,
@@ -112,6 +112,9 @@ pub fn run(args: &PoolArgs) -> Result<(), PoolError> {
 /// idle pool — and every rank but 0 during a serial job — uses no CPU; a parallel job starts
 /// at most this late.
 const TICK: Duration = Duration::from_millis(100);
+
+/// How long a rank other than 0 waits for rank 0's `Stop` after SIGTERM.
+const ORPHAN_GRACE: Duration = Duration::from_secs(5);
 
 /// What rank 0 broadcasts at every tick.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -176,10 +179,19 @@ fn lead(comm: &dyn Comm, args: &PoolArgs, jobs: Receiver<ToMain>, outcomes: Send
 
 /// Every rank but 0: sleep between ticks, take part in the parallel jobs. The sleep adapts so
 /// that a rank arrives just before rank 0's broadcast instead of spinning inside MPI.
-fn follow(comm: &dyn Comm, args: &PoolArgs) -> Result<(), PoolError> {
+fn follow(comm: &dyn Comm, args: &PoolArgs, shutdown: &AtomicBool) -> Result<(), PoolError> {
     let mut sleep = TICK;
+    let mut term_since: Option<Instant> = None;
     loop {
         std::thread::sleep(sleep);
+        // SIGTERM reaches every rank; rank 0 then sends `Stop`. Should it never come (rank 0
+        // gone), leave anyway rather than linger as an orphan.
+        if shutdown.load(Ordering::SeqCst)
+            && term_since.get_or_insert_with(Instant::now).elapsed() > ORPHAN_GRACE
+        {
+            eprintln!("pool rank {}: SIGTERM and no word from rank 0; leaving", comm.rank());
+            return Ok(());
+        }
         let t0 = Instant::now();
         let t = tick(comm, Tick::Idle);
         let waited = t0.elapsed();
@@ -271,7 +283,8 @@ fn run_serial(args: &PoolArgs, a: &Assignment, surface: &[u8], p: &dyn Progress)
     };
     let mut spec = a.spec.clone();
     spec.surface = JobDir::SURFACE.into();
-    let result = dispatch(&spec, dir.path(), &dir.path().join("out"), p, &comm::SingleRank);
+    let result =
+        crate::job::run_job(&spec, dir.path(), &dir.path().join("out"), p, &comm::SingleRank);
     Outcome::Ran(result, dir)
 }
 
@@ -296,26 +309,8 @@ fn run_parallel(
     };
     let mut spec = a.spec.clone();
     spec.surface = JobDir::SURFACE.into();
-    let result = dispatch(&spec, dir.path(), &dir.path().join("out"), p, comm);
+    let result = crate::job::run_job(&spec, dir.path(), &dir.path().join("out"), p, comm);
     Outcome::Ran(result, dir)
-}
-
-/// Until `job::run_job` (the collective dispatcher) lands: every job on rank 0 alone.
-fn dispatch(
-    spec: &JobSpec,
-    base: &Path,
-    out: &Path,
-    progress: &dyn Progress,
-    comm: &dyn Comm,
-) -> Result<Vec<PathBuf>, JobError> {
-    if comm.rank() != 0 {
-        return Ok(Vec::new());
-    }
-    if spec.fibers.is_some() {
-        crate::job::run_fibers(spec, base, out, progress).map(|o| o.files)
-    } else {
-        crate::job::run(spec, base, out, progress).map(|o| o.files)
-    }
 }
 
 /// Rank 0's job (or `None`: stop) on every rank, with the surface bytes. The message is the

@@ -3,4 +3,5 @@
 mod mesh_pipeline;
 mod fibers;
 mod surfaces;
+mod service;
 mod files;

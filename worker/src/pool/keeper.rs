@@ -127,6 +127,11 @@ impl Batch {
         std::mem::take(&mut self.lock().pending)
     }
 
+    /// Nothing is waiting to be sent.
+    pub fn is_empty(&self) -> bool {
+        self.lock().pending.is_empty()
+    }
+
     /// A batch that could not be sent goes back in front of what came since.
     pub fn put_back(&self, mut events: Vec<EventKind>) {
         let mut s = self.lock();

@@ -267,6 +267,11 @@ impl Leader {
         }
         match result {
             Ok(files) => {
+                // The last stage events go out before the artifacts appear (SSE order).
+                let t0 = Instant::now();
+                while !run.progress.batch.is_empty() && t0.elapsed() < Duration::from_secs(2) {
+                    std::thread::sleep(Duration::from_millis(20));
+                }
                 let uploaded = self.upload_all(&run.lease_id, &run.job_id, &files);
                 self.stop_keeper(run.stop, run.keeper);
                 let names = match uploaded {
@@ -453,8 +458,8 @@ pub fn failure_code(e: &JobError) -> &'static str {
         JobError::Spline(_) => "spline",
         JobError::Layers(_) | JobError::TendonOverlap { .. } => "layers",
         JobError::Write { .. } => "write",
-        #[allow(unreachable_patterns)] // other variants arrive with the parallel algorithm
-        _ => "job_error",
+        JobError::TooFewRanks { .. } => "too_few_ranks",
+        JobError::Ranks(_) => "rank_failure",
     }
 }
 
