@@ -67,8 +67,13 @@ impl Server {
 
     /// `myomesh-server --listen 127.0.0.1:0 --data DIR/data ARGS…`, once it listens.
     pub fn launch(dir: TempDir, args: &[&str]) -> Server {
+        Server::launch_on(dir, "127.0.0.1:0", args)
+    }
+
+    /// [`Server::launch`] on a given address (a restart on the same port).
+    pub fn launch_on(dir: TempDir, listen: &str, args: &[&str]) -> Server {
         let mut cmd = Command::new(bin("myomesh-server"));
-        cmd.args(["--listen", "127.0.0.1:0", "--data"]).arg(dir.0.join("data")).args(args);
+        cmd.args(["--listen", listen, "--data"]).arg(dir.0.join("data")).args(args);
         for (k, v) in [
             ("OMPI_ALLOW_RUN_AS_ROOT", "1"),
             ("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1"),
@@ -76,7 +81,11 @@ impl Server {
         ] {
             cmd.env(k, v);
         }
-        let log = std::fs::File::create(dir.0.join("server.log")).unwrap();
+        let log = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(dir.0.join("server.log"))
+            .unwrap();
         let mut child = cmd.stdout(Stdio::piped()).stderr(log).spawn().unwrap();
         // The server prints "listening on http://127.0.0.1:PORT" once it has bound; the
         // thread keeps reading so that later prints never meet a closed pipe.
@@ -104,6 +113,13 @@ impl Server {
         all.push(tf);
         all.extend_from_slice(args);
         myomesh(&all)
+    }
+
+    /// SIGKILL: the server gets no chance to clean up; its data dir is handed back.
+    pub fn kill9(mut self) -> TempDir {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+        std::mem::replace(&mut self.dir, TempDir(PathBuf::new()))
     }
 
     pub fn log(&self) -> String {

@@ -2,8 +2,10 @@
 //! * `fake_server` — the library against a small in-process server that breaks streams off,
 //!   serves partial content and corrupts bytes on purpose.
 //! * `cli` — the `myomesh` binary against the real `myomesh-server` (and a local pool).
-//! * `deploy` — the systemd units, the Slurm batch script and the quickstart's pieces.
+//! * `reconnect` — `myomesh watch` across a SIGKILL and restart of the real server.
+//! * `deploy` — the systemd units and the Slurm batch script.
 
 mod fake_server;
 mod cli;
+mod reconnect;
 mod deploy;
