@@ -113,6 +113,7 @@ pub fn run_level(
     };
     let solved = solved.and_then(|p| ctx.injected(place.rank, place.level, "laplace").map(|_| p));
     let potential = checkpoint(comm, progress, lv, "laplace", solved)?;
+    dump(place, &sub, potential.as_ref());
     let info = potential.as_ref().map(|p| p.info).unwrap_or_default();
     if root {
         progress.report(Stage::Laplace, 1, 1);
@@ -256,6 +257,21 @@ fn refine_and_mesh(
     }
     let mesh = HexMesh::from_slices(border.n, &grids, &border.z).map_err(|e| e.to_string())?;
     Ok((border, mesh))
+}
+
+/// Test hook for the agreement tests: with `MYOMESH_PARALLEL_DUMP=dir`, every rank writes its
+/// subdomain mesh (`level{l}_rank{r}_mesh.f64`) and rank 0 the level's potential
+/// (`level{l}_potential.f64`), little-endian f64s. Failures to write are ignored.
+fn dump(place: Place, sub: &HexMesh, potential: Option<&Potential>) {
+    let Ok(dir) = std::env::var("MYOMESH_PARALLEL_DUMP") else { return };
+    let dir = std::path::Path::new(&dir);
+    let nodes: Vec<f64> = sub.nodes.iter().flat_map(|p| [p.x, p.y, p.z]).collect();
+    let name = format!("level{}_rank{}_mesh.f64", place.level, place.rank);
+    let _ = std::fs::write(dir.join(name), f64s_to_bytes(&nodes));
+    if let Some(p) = potential {
+        let name = format!("level{}_potential.f64", place.level);
+        let _ = std::fs::write(dir.join(name), f64s_to_bytes(&p.values));
+    }
 }
 
 /// Sine of the turn at `p` from `a` to `e` (positive: convex for a counter-clockwise ring).

@@ -1,0 +1,181 @@
+//! The parallel algorithm (Alg. 3) run as a user runs it: `mpirun -n 8 myomesh-worker fibers
+//! --algorithm parallel --level 1 …` on the biceps, plus the agreement and failure tests.
+
+use crate::support::{have_mpirun, mpirun};
+use myomesh_proto::fibers::FiberFile;
+use myomesh_worker::fibers::FiberGrid;
+use myomesh_worker::geom::Point3;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+const BIN: &str = env!("CARGO_BIN_EXE_myomesh-worker");
+
+/// `../shared/data` relative to the workspace root, or `$MYOMESH_DATA`.
+fn data(name: &str) -> Option<PathBuf> {
+    let dir = std::env::var("MYOMESH_DATA")
+        .map(PathBuf::from)
+        .unwrap_or_else(|_| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data"));
+    let p = dir.join(name);
+    p.exists().then_some(p)
+}
+
+/// A temporary directory removed on drop.
+struct Scratch(PathBuf);
+impl Scratch {
+    fn new(tag: &str) -> Scratch {
+        let p = std::env::temp_dir().join(format!("myomesh-mpi-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&p);
+        std::fs::create_dir_all(&p).expect("temp dir");
+        Scratch(p)
+    }
+}
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+fn fibers_args<'a>(stl: &'a str, level: &'a str, out: &'a str) -> Vec<&'a str> {
+    vec![
+        "-q",
+        "fibers",
+        "--algorithm",
+        "parallel",
+        "--level",
+        level,
+        "--fine",
+        "0",
+        "--surface",
+        stl,
+        "--z-range",
+        "72:220",
+        "--out",
+        out,
+    ]
+}
+
+fn read_grid(path: &Path) -> FiberGrid {
+    let f = FiberFile::read(path).expect("fiber file reads");
+    let mut g = FiberGrid::new(f.nx(), f.ny(), f.n_points());
+    for (q, p) in f.points().iter().enumerate() {
+        g.points[q] = Point3::new(p[0], p[1], p[2]);
+    }
+    g.valid.iter_mut().for_each(|v| *v = true);
+    g
+}
+
+fn json_number(text: &str, key: &str) -> f64 {
+    let at = text.find(&format!("\"{key}\"")).unwrap_or_else(|| panic!("{key} in {text}"));
+    let rest = &text[at + key.len() + 3..];
+    let end = rest.find([',', '\n', '}']).expect("number end");
+    rest[..end].trim().parse().unwrap_or_else(|_| panic!("{key}: {}", &rest[..end]))
+}
+
+/// ℓ = 1 on 8 ranks: both files complete, every fiber valid and monotone in z, the parallel
+/// write byte-identical to the serial writer on the same fibers, the inner file the inner
+/// fibers of the other; the level-0 mesh and potential of rank 0 identical to a 1-rank run.
+#[test]
+fn level_one_on_eight_ranks() {
+    let Some(stl) = data("biceps_full.stl") else {
+        eprintln!("skipped: no biceps_full.stl");
+        return;
+    };
+    if !have_mpirun() {
+        eprintln!("skipped: no mpirun");
+        return;
+    }
+    let dir = Scratch::new("l1");
+    let (out, dump) = (dir.0.join("out"), dir.0.join("dump"));
+    std::fs::create_dir_all(&dump).unwrap();
+    let (stl_s, out_s, dump_s) =
+        (stl.to_str().unwrap(), out.to_str().unwrap(), dump.to_str().unwrap());
+    let env = [("MYOMESH_PARALLEL_DUMP", dump_s), ("SOURCE_DATE_EPOCH", "1700000000")];
+    let mut args = vec!["-x", "MYOMESH_PARALLEL_DUMP", "-x", "SOURCE_DATE_EPOCH", BIN];
+    args.extend(fibers_args(stl_s, "1", out_s));
+    let r = mpirun(8, args[0], &args[1..], &env);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+
+    let q = std::fs::read_to_string(out.join("quality.json")).expect("quality.json");
+    assert_eq!(json_number(&q, "valid_fibers"), 289.0, "{q}");
+    assert_eq!(json_number(&q, "total_fibers"), 289.0);
+    assert_eq!(json_number(&q, "ranks"), 8.0);
+    let with = out.join("17x17fibers.bin");
+    let without = out.join("15x15fibers.no_boundary.bin");
+    assert_eq!(std::fs::metadata(&with).unwrap().len(), 72 + 17 * 17 * 1481 * 24);
+    assert_eq!(std::fs::metadata(&without).unwrap().len(), 72 + 15 * 15 * 1481 * 24);
+    assert!(
+        !std::fs::read_dir(&out)
+            .unwrap()
+            .any(|e| { e.unwrap().file_name().to_string_lossy().ends_with(".partial") })
+    );
+    let g = read_grid(&with);
+    for f in 0..g.nx * g.ny {
+        let fiber = &g.points[f * g.n_points..(f + 1) * g.n_points];
+        assert!(fiber.windows(2).all(|w| w[1].z > w[0].z), "fiber {f} not monotone in z");
+        assert!(fiber.iter().all(|p| p.x != 0.0 || p.y != 0.0), "fiber {f} has a zero point");
+    }
+    // Byte-identical to the serial writer.
+    let serial = dir.0.join("serial.bin");
+    myomesh_worker::output::write_fibers_bin(&serial, &g, 1_700_000_000).unwrap();
+    assert!(std::fs::read(&serial).unwrap() == std::fs::read(&with).unwrap());
+    let inner = read_grid(&without);
+    assert_eq!(inner.points, g.without_boundary().points);
+
+    // Level 0 on one rank == level 0 on rank 0 of the 8-rank world (mesh and potential).
+    let out0 = dir.0.join("out0");
+    let dump0 = dir.0.join("dump0");
+    std::fs::create_dir_all(&dump0).unwrap();
+    let r = std::process::Command::new(BIN)
+        .args(fibers_args(stl_s, "0", out0.to_str().unwrap()))
+        .env("MYOMESH_PARALLEL_DUMP", &dump0)
+        .output()
+        .unwrap();
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    for name in ["level0_rank0_mesh.f64", "level0_potential.f64"] {
+        let (a, b) =
+            (std::fs::read(dump.join(name)).unwrap(), std::fs::read(dump0.join(name)).unwrap());
+        assert!(!a.is_empty() && a == b, "{name} differs between 1 and 8 ranks");
+    }
+}
+
+/// A failure injected on rank 3 at level 1 ends the job on every rank with rank, level and
+/// stage named, quickly and without MPI_Abort.
+#[test]
+fn failure_on_one_rank_ends_the_job_everywhere() {
+    let Some(stl) = data("biceps_full.stl") else { return };
+    if !have_mpirun() {
+        return;
+    }
+    let dir = Scratch::new("fail");
+    let out = dir.0.join("out");
+    let mut args = vec!["-x", "MYOMESH_INJECT_FAILURE", BIN];
+    args.extend(fibers_args(stl.to_str().unwrap(), "1", out.to_str().unwrap()));
+    let t = Instant::now();
+    let r = mpirun(8, args[0], &args[1..], &[("MYOMESH_INJECT_FAILURE", "3:1:mesh")]);
+    let secs = t.elapsed().as_secs_f64();
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(!r.status.success());
+    assert!(err.contains("rank 3, level 1, stage mesh"), "{err}");
+    assert!(!err.contains("MPI_Abort"), "{err}");
+    assert!(secs < 10.0, "took {secs} s");
+    // Ranks that report the error first end mpirun; each names the failing rank.
+    assert!(err.matches("rank 3, level 1, stage mesh").count() >= 1, "{err}");
+}
+
+/// Fewer ranks than 8^ℓ: the same clear error on every rank before any work.
+#[test]
+fn too_few_ranks_is_refused_on_every_rank() {
+    let Some(stl) = data("biceps_full.stl") else { return };
+    if !have_mpirun() {
+        return;
+    }
+    let dir = Scratch::new("few");
+    let out = dir.0.join("out");
+    let mut args = vec![BIN];
+    args.extend(fibers_args(stl.to_str().unwrap(), "1", out.to_str().unwrap()));
+    let r = mpirun(2, args[0], &args[1..], &[]);
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(!r.status.success());
+    assert!(err.matches("needs 8 MPI ranks").count() >= 2, "{err}");
+    assert!(!out.exists());
+}
