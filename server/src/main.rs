@@ -87,6 +87,8 @@ async fn serve(config: Config) -> anyhow::Result<()> {
         Some(cfg) if cfg.enabled => Some(myomesh_server::autoscale::spawn(state.clone(), cfg)),
         _ => None,
     };
+    // The local pool stops first (it may still report to the server), then the server.
+    let (stop_pool, pool_stopped) = tokio::sync::oneshot::channel::<()>();
     let pool = (local_pool > 0).then(|| {
         let ip = match addr.ip() {
             IpAddr::V4(v) if v.is_unspecified() => IpAddr::V4(Ipv4Addr::LOCALHOST),
@@ -97,19 +99,24 @@ async fn serve(config: Config) -> anyhow::Result<()> {
             server: format!("http://{}", SocketAddr::new(ip, addr.port())),
             token_file: worker_token.clone(),
         };
-        tokio::spawn(supervise(params, state.shutdown_signal()))
+        tokio::spawn(supervise(params, async move {
+            let _ = pool_stopped.await;
+        }))
     });
     let signal_state = state.clone();
     axum::serve(listener, app(state.clone()))
         .with_graceful_shutdown(async move {
             wait_for_signal().await;
-            tracing::info!("shutting down: finishing in-flight requests");
+            tracing::info!(
+                "shutting down: stopping the local pool, then finishing in-flight requests"
+            );
+            let _ = stop_pool.send(());
+            if let Some(pool) = pool {
+                let _ = pool.await;
+            }
             signal_state.begin_shutdown();
         })
         .await?;
-    if let Some(pool) = pool {
-        let _ = pool.await;
-    }
     let _ = sweeper.await;
     if let Some(a) = autoscale {
         let _ = a.await;
