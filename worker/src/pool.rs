@@ -49,6 +49,8 @@ pub struct PoolArgs {
     #[arg(long, default_value_t = 20)]
     pub poll_seconds: u64,
     /// Where the per-job temporary directories go (default: the system's temp directory).
+    /// Parallel jobs write rank 0's output files from every rank: on a cluster this must be a
+    /// directory all the pool's hosts share.
     #[arg(long)]
     pub work_dir: Option<PathBuf>,
     /// Stop after this many jobs (for batch allocations and tests).
@@ -288,7 +290,9 @@ fn run_serial(args: &PoolArgs, a: &Assignment, surface: &[u8], p: &dyn Progress)
     Outcome::Ran(result, dir)
 }
 
-/// A parallel job on every rank of the world (collective): each rank's own directory, an
+/// A parallel job on every rank of the world (collective): each rank's own directory with the
+/// surface, one output directory for all — rank 0's, as the parallel writer puts every rank's
+/// fibers into the same files (so `--work-dir` must be shared by the ranks' hosts) — an
 /// agreement that all could set up, then the dispatcher. Ranks the job does not need only take
 /// part in its agreement.
 fn run_parallel(
@@ -299,7 +303,25 @@ fn run_parallel(
     p: &dyn Progress,
 ) -> Outcome {
     let dir = JobDir::with_surface(args.work_dir.as_deref(), &a.job_id, comm.rank(), surface);
-    let setup = dir.as_ref().map(|_| ()).map_err(Clone::clone);
+    let root_out = match (&dir, comm.rank()) {
+        (Ok(d), 0) => {
+            let out = d.path().join("out");
+            std::fs::create_dir_all(&out).map(|_| out.to_string_lossy().into_owned())
+        }
+        _ => Ok(String::new()),
+    };
+    let out = PathBuf::from(comm::broadcast_string(comm, 0, root_out.as_deref().unwrap_or("")));
+    let setup = match (&dir, root_out) {
+        (Err(e), _) => Err(e.clone()),
+        (Ok(_), Err(e)) => Err(format!("cannot create {}: {e}", out.display())),
+        (Ok(_), Ok(_)) if out.as_os_str().is_empty() => {
+            Err("rank 0 has no output directory".into())
+        }
+        (Ok(_), Ok(_)) if !out.is_dir() => {
+            Err(format!("rank 0's output directory {} is not visible here", out.display()))
+        }
+        (Ok(_), Ok(_)) => Ok(()),
+    };
     if let Err(errors) = comm::agree(comm, setup) {
         let msg = errors.iter().map(|(r, e)| format!("rank {r}: {e}")).collect::<Vec<_>>();
         return Outcome::Setup(msg.join("; "));
@@ -309,7 +331,7 @@ fn run_parallel(
     };
     let mut spec = a.spec.clone();
     spec.surface = JobDir::SURFACE.into();
-    let result = crate::job::run_job(&spec, dir.path(), &dir.path().join("out"), p, comm);
+    let result = crate::job::run_job(&spec, dir.path(), &out, p, comm);
     Outcome::Ran(result, dir)
 }
 

@@ -458,6 +458,8 @@ fn a_killed_server_restarts_without_losing_anything_acknowledged() {
     assert_eq!(s.events_so_far(&first.id), first_events);
     let done = s.wait(&slow.id, Duration::from_secs(60), |j| j.state.is_final());
     assert_eq!(done.state, JobState::Succeeded, "{:?}", done.error);
+    // Back within the lease time: the pool kept its lease (re-attached), no second attempt.
+    assert_eq!(done.attempts, 1, "the pool did not re-attach to its lease");
     let after = s.follow(&slow.id, limit);
     assert!(after.len() > before.len() && after[..before.len()] == before[..], "events lost");
     for job in [&first, &done] {
