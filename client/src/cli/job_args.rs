@@ -61,6 +61,9 @@ pub struct JobArgs {
     /// Untangle and smooth every slice grid.
     #[arg(long, help_heading = "Mesh")]
     pub improve: bool,
+    /// Keep the seed's untouched pull-back of the grid (no untangling of invalid quads).
+    #[arg(long, help_heading = "Mesh")]
+    pub no_untangle: bool,
     /// x of the plane that fixes the first ring's start point (default: its centroid).
     #[arg(long, help_heading = "Mesh", allow_hyphen_values = true)]
     pub start_x: Option<f64>,
@@ -146,6 +149,9 @@ impl JobArgs {
         set(&mut m.triangulation, self.triangulation);
         set(&mut m.domain, self.domain);
         m.improve |= self.improve;
+        if self.no_untangle {
+            m.untangle = false;
+        }
         if self.start_x.is_some() {
             m.start_x = self.start_x;
         }
