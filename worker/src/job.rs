@@ -108,8 +108,9 @@ pub fn load_surface(spec: &JobSpec, base: &Path) -> Result<(Surface, Vec<String>
         if o.rotate.is_some() || o.align_z {
             let t = &report.transform;
             warnings.push(format!(
-                "surface transform x' = A·x + b, A = {:?}, b = {:?}",
-                t.linear, t.translation
+                "surface transform x' = A·x + b, A = {}, b = {}",
+                t.linear.map(|r| format!("({}, {}, {})", r[0], r[1], r[2])).join(", "),
+                format!("({}, {}, {})", t.translation[0], t.translation[1], t.translation[2])
             ));
         }
         s
@@ -139,8 +140,13 @@ pub fn load_surface(spec: &JobSpec, base: &Path) -> Result<(Surface, Vec<String>
             crate::spline::fit_surface(&surface, (sp.z_range[0], sp.z_range[1]), &params)?;
         surface = fitted.to_surface(100, 100, true);
         warnings.push(format!(
-            "meshing a {:?} spline fit of z ∈ [{}, {}]: data-point distance max {:.3}, rms {:.3}; seam tangent angle {:.3}°",
-            method, sp.z_range[0], sp.z_range[1], r.fit.max, r.fit.rms, r.seam.max_tangent_angle_deg
+            "meshing a {} spline fit of z ∈ [{}, {}]: data-point distance max {:.3}, rms {:.3}; seam tangent angle {:.3}°",
+            match method {
+                crate::spline::FitMethod::Periodic => "periodic",
+                crate::spline::FitMethod::TripleWrap => "triple-wrap",
+                crate::spline::FitMethod::Plain => "plain",
+            },
+            sp.z_range[0], sp.z_range[1], r.fit.max, r.fit.rms, r.seam.max_tangent_angle_deg
         ));
     }
     let topo = surface.topology();

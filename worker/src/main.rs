@@ -525,6 +525,7 @@ fn main() -> ExitCode {
         if name == "run" { exit::Names::spec() } else { exit::Names::command(&command, &name) };
     exit::install_panic_hook();
     checks::QUIET.store(cli.quiet, std::sync::atomic::Ordering::Relaxed);
+    display::HEARTBEAT_ON.store(name != "pool", std::sync::atomic::Ordering::Relaxed);
     let snapshot = out.as_deref().map(|o| checks::Snapshot::take(&name, o));
     let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
         if let Some(o) = &out {

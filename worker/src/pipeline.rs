@@ -96,11 +96,11 @@ pub fn mesh3d(
     for s in &sliced {
         if !s.dropped_areas.is_empty() {
             warnings.push(format!(
-                "slice {} at z = {}: kept the largest loop, dropped {} other(s) of area {:?}",
+                "slice {} at z = {}: kept the largest loop, dropped {} other(s) of area {}",
                 s.ring.index,
                 s.ring.z,
                 s.dropped_areas.len(),
-                s.dropped_areas
+                s.dropped_areas.iter().map(|a| format!("{a:.3}")).collect::<Vec<_>>().join(", ")
             ));
         }
     }

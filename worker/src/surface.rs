@@ -84,7 +84,10 @@ pub struct WeldStats {
 pub enum SurfaceError {
     #[error("the STL contains no triangles")]
     Empty,
-    #[error("triangle {triangle} corner {corner} has a non-finite coordinate {point:?}")]
+    #[error(
+        "triangle {triangle} corner {corner} has a non-finite coordinate ({}, {}, {})",
+        point[0], point[1], point[2]
+    )]
     NonFinite { triangle: usize, corner: usize, point: [f64; 3] },
     #[error(
         "all {triangles} triangles are degenerate after welding with tolerance {tolerance} \

@@ -1,7 +1,7 @@
 //! Progress on stderr: a rewritten line on a terminal, one line per stage otherwise — and a
-//! heartbeat, so that no stage is silent for more than a second: while a stage runs without
-//! reporting (a large Laplace solve, tracing, a big slice), a ticker thread prints the stage,
-//! its last count and the elapsed time once a second.
+//! heartbeat, so that no command is silent for more than a second: while a stage runs without
+//! reporting (a large Laplace solve, tracing, a big slice, a spline fit), a ticker thread prints
+//! the stage, its last count and the elapsed time once a second.
 
 use myomesh_worker::progress::{Progress, Stage};
 use std::io::{IsTerminal, Write};
@@ -11,6 +11,10 @@ use std::time::{Duration, Instant};
 
 /// How often the heartbeat looks, and the silence after which it speaks.
 const HEARTBEAT: Duration = Duration::from_secs(1);
+
+/// Whether the heartbeat runs (off for `pool`, which serves for hours and reports through the
+/// server instead).
+pub static HEARTBEAT_ON: AtomicBool = AtomicBool::new(true);
 
 #[derive(Debug)]
 struct State {
@@ -38,7 +42,7 @@ impl Display {
         let state = Arc::new(Mutex::new(State { stage: None, last: start, finished: None }));
         let stop = Arc::new(AtomicBool::new(false));
         let tty = std::io::stderr().is_terminal();
-        let ticker = (!quiet).then(|| {
+        let ticker = (!quiet && HEARTBEAT_ON.load(Ordering::Relaxed)).then(|| {
             let (state, stop) = (state.clone(), stop.clone());
             std::thread::spawn(move || heartbeat(&state, &stop, start, tty))
         });
@@ -52,16 +56,17 @@ fn heartbeat(state: &Mutex<State>, stop: &AtomicBool, start: Instant, tty: bool)
     while !stop.load(Ordering::Relaxed) {
         std::thread::sleep(step);
         let Ok(mut s) = state.lock() else { return };
-        let Some((stage, done, total)) = s.stage else { continue };
         if s.last.elapsed() < HEARTBEAT {
             continue;
         }
         let t = start.elapsed().as_secs_f64();
-        // A finished stage: the next one has not reported yet.
-        let what = if done >= total {
-            format!("working… (after {} {done}/{total})", stage.name())
-        } else {
-            format!("{:>8} working… {done}/{total}", stage.name())
+        // Before any report, or a finished stage whose successor has not reported yet.
+        let what = match s.stage {
+            None => "working…".to_string(),
+            Some((stage, done, total)) if done >= total => {
+                format!("working… (after {} {done}/{total})", stage.name())
+            }
+            Some((stage, done, total)) => format!("{:>8} working… {done}/{total}", stage.name()),
         };
         let mut err = std::io::stderr().lock();
         let _ = if tty {

@@ -329,17 +329,8 @@ mod tests {
 
     #[test]
     fn every_option_has_help_text() {
-        // The toolbox commands (cli/toolbox.rs) are being written by another engineer right
-        // now; they join this test when they are documented.
-        let toolbox: Vec<String> =
-            <crate::toolbox::ToolCommand as clap::Subcommand>::augment_subcommands(
-                clap::Command::new("t"),
-            )
-            .get_subcommands()
-            .map(|c| c.get_name().to_string())
-            .collect();
         let mut missing = Vec::new();
-        for sub in cli().get_subcommands().filter(|c| !toolbox.iter().any(|t| t == c.get_name())) {
+        for sub in cli().get_subcommands() {
             for a in sub.get_arguments() {
                 if a.get_help().is_none() && a.get_long_help().is_none() {
                     missing.push(format!("{} --{}", sub.get_name(), a.get_id()));

@@ -21,6 +21,15 @@ pub fn parse_method(s: &str) -> Result<FitMethod, String> {
     }
 }
 
+/// The fit method's command-line name.
+fn method_name(m: FitMethod) -> &'static str {
+    match m {
+        FitMethod::Periodic => "periodic",
+        FitMethod::TripleWrap => "triple-wrap",
+        FitMethod::Plain => "plain",
+    }
+}
+
 fn load(path: &Path) -> Result<Surface> {
     let stl = myomesh_proto::stl::read_stl_file(path, Default::default())?;
     Ok(myomesh_worker::surface::from_triangles(&stl.triangles, &Default::default())?)
@@ -50,7 +59,7 @@ fn write_spline(
         .with_context(|| format!("cannot write {}", out.display()))?;
     let topo = surface.topology();
     let report = SplineFitReport {
-        method: format!("{method:?}"),
+        method: method_name(method).to_string(),
         rings,
         points_per_ring: points,
         seam_position_gap: seam.max_position_gap,

@@ -18,9 +18,12 @@ pub enum ToolCommand {
     /// Interpolate M fine fibers between neighbouring key fibers: N×N → ((N−1)(M+1)+1)²,
     /// streamed (bounded memory).
     Refine {
+        /// The input fiber file (.bin, OpenDiHu format).
         input: PathBuf,
+        /// M: fine fibers interpolated between two neighbouring key fibers.
         #[arg(long)]
         fine: usize,
+        /// The output file.
         #[arg(long)]
         out: PathBuf,
         /// Unix time for the header (default: SOURCE_DATE_EPOCH or now).
@@ -30,6 +33,7 @@ pub enum ToolCommand {
     /// Header, bounding box, valid fibers, quality (angle and length variance), folded quads;
     /// pictures of the bottom, centre and top cross-sections (SVG and PNG).
     Examine {
+        /// The input fiber file (.bin, OpenDiHu format).
         input: PathBuf,
         /// Print the report as JSON.
         #[arg(long)]
@@ -46,64 +50,87 @@ pub enum ToolCommand {
     },
     /// The fibers as VTK: OUT.vts (structured grid) or OUT.vtu (hexahedra, meshio reads it).
     ToVtk {
+        /// The input fiber file (.bin, OpenDiHu format).
         input: PathBuf,
+        /// The output file: .vts (structured grid) or .vtu (hexahedra).
         #[arg(long)]
         out: PathBuf,
     },
     /// Every fiber at POINTS points equidistant in z over the z range.
     Resample {
+        /// The input fiber file (.bin, OpenDiHu format).
         input: PathBuf,
+        /// Points per fiber after resampling.
         #[arg(long)]
         points: usize,
         /// BOTTOM:TOP (default: the first valid fiber's ends).
         #[arg(long, value_parser = parse_range, allow_hyphen_values = true)]
         z_range: Option<[f64; 2]>,
+        /// The output file.
         #[arg(long)]
         out: PathBuf,
+        /// Unix time for the header (default: SOURCE_DATE_EPOCH or now).
         #[arg(long)]
         timestamp: Option<i64>,
     },
     /// Add X,Y,Z to every point of every valid fiber.
     Translate {
+        /// The input fiber file (.bin, OpenDiHu format).
         input: PathBuf,
+        /// Translation X,Y,Z.
         #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true)]
         by: [f64; 3],
+        /// The output file.
         #[arg(long)]
         out: PathBuf,
+        /// Unix time for the header (default: SOURCE_DATE_EPOCH or now).
         #[arg(long)]
         timestamp: Option<i64>,
     },
     /// Multiply every point of every valid fiber by FACTOR.
     Scale {
+        /// The input fiber file (.bin, OpenDiHu format).
         input: PathBuf,
+        /// Scale factor.
         #[arg(long, allow_hyphen_values = true)]
         factor: f64,
+        /// The output file.
         #[arg(long)]
         out: PathBuf,
+        /// Unix time for the header (default: SOURCE_DATE_EPOCH or now).
         #[arg(long)]
         timestamp: Option<i64>,
     },
     /// new(i, j) = old(nx−1−i, j).
     ReverseX {
+        /// The input fiber file (.bin, OpenDiHu format).
         input: PathBuf,
+        /// The output file.
         #[arg(long)]
         out: PathBuf,
+        /// Unix time for the header (default: SOURCE_DATE_EPOCH or now).
         #[arg(long)]
         timestamp: Option<i64>,
     },
     /// new(i, j) = old(i, ny−1−j).
     ReverseY {
+        /// The input fiber file (.bin, OpenDiHu format).
         input: PathBuf,
+        /// The output file.
         #[arg(long)]
         out: PathBuf,
+        /// Unix time for the header (default: SOURCE_DATE_EPOCH or now).
         #[arg(long)]
         timestamp: Option<i64>,
     },
     /// new(i, j) = old(j, i).
     SwapXy {
+        /// The input fiber file (.bin, OpenDiHu format).
         input: PathBuf,
+        /// The output file.
         #[arg(long)]
         out: PathBuf,
+        /// Unix time for the header (default: SOURCE_DATE_EPOCH or now).
         #[arg(long)]
         timestamp: Option<i64>,
     },
@@ -111,6 +138,7 @@ pub enum ToolCommand {
     /// OUT.inp (Abaqus), or OUT.json (node positions per subdomain for an OpenDiHu settings
     /// file, partitioned as the original's create_partitioned_meshes_for_settings.py).
     Sample {
+        /// The input fiber file (.bin, OpenDiHu format).
         input: PathBuf,
         /// Strides SX,SY,SZ in fibers and points.
         #[arg(long, value_parser = parse_usize3, default_value = "1,1,1")]
@@ -124,18 +152,23 @@ pub enum ToolCommand {
         /// The original's distribute_nodes_equally.
         #[arg(long)]
         distribute_nodes_equally: bool,
+        /// The output file: .vtu, .msh, .inp or .json.
         #[arg(long)]
         out: PathBuf,
     },
     /// Benchmark: refine N×N → ((N−1)(M+1)+1)² streamed vs dd's sequential write rate in DIR,
     /// peak memory (default 33 → 513, 1481 points: 8.7 GiB, deleted afterwards).
     BenchFiles {
+        /// Directory the benchmark writes into (its files are deleted afterwards).
         #[arg(long)]
         dir: PathBuf,
+        /// N: key fibers per direction.
         #[arg(long, default_value_t = 33)]
         key: usize,
+        /// M: fine fibers interpolated between two neighbouring key fibers.
         #[arg(long, default_value_t = 15)]
         fine: usize,
+        /// Points per fiber.
         #[arg(long, default_value_t = 1481)]
         points: usize,
     },
