@@ -339,7 +339,9 @@ pub enum FiberAlgorithm {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct FiberSpec {
-    /// Bottom and top of the fibers (and of the 3D mesh they are traced in).
+    /// Bottom and top of the fibers (and of the 3D mesh they are traced in: `mesh.z_range` is
+    /// not used in a fiber job; a value other than its default that differs from this one is
+    /// refused by [`JobSpec::validate`] rather than silently ignored).
     pub z_range: [f64; 2],
     /// N: N × N fibers in the file with the boundary layer, (N − 2)² in the other. Odd.
     pub fibers: usize,
