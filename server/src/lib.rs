@@ -44,6 +44,19 @@
 //! as `system_error` / `attempts_exhausted`. Artifacts of jobs finished more than
 //! `retention_hours` ago are deleted; the job then says `artifacts_expired` and downloads
 //! answer 410.
+//!
+//! Behaviour worth knowing (the endpoint list is in `myomesh_proto::api`):
+//! * Uploads: `?allow_open=true` accepts open / non-manifold surfaces (to be repaired with the
+//!   job's `surface_options`); without it they are 422 `unsuitable_surface`.
+//! * `POST /v1/jobs` answers 201 for a new job, 200 for an idempotent replay (same key, same
+//!   body) and for `?dry_run=true`.
+//! * Cancelling a running job makes it final at once; the pool's next lease call answers
+//!   `cancel: true` once, later calls 409 `lease_lost`.
+//! * Pool events of kind `state` and `artifact` are dropped: the server announces those.
+//! * A SIGKILLed server leaves its local pool's mpirun running (its own process group); the
+//!   pool re-attaches to the restarted server, which also starts a new local pool.
+//! * `--local-pool` honours `MYOMESH_WORKER_BIN` and `MYOMESH_MPIRUN`; logs are plain text, or
+//!   JSON with `MYOMESH_LOG=json`; `RUST_LOG` filters (default `info`).
 
 pub mod config;
 pub mod error;
