@@ -47,6 +47,70 @@ pub fn time<T>(
     }
 }
 
+/// The serial fiber job (Alg. 2) with `fibers` × `fibers` fibers on `spec`'s surface and
+/// z-range, once with RK4 at the seed's h = 0.01 and once with the error-controlled
+/// integrator (whole jobs in memory, files not written), and a row comparing the two
+/// integrators' key fibers on the same mesh and flow (deviation in fiber element lengths).
+pub fn fibers(spec: &JobSpec, fibers: usize, repeat: usize) -> Vec<BenchRow> {
+    use myomesh_proto::spec::Integrator;
+    let mut rows = Vec::new();
+    let surface = match job::load_surface(spec, Path::new(".")) {
+        Ok((s, _)) => s,
+        Err(e) => {
+            let note = format!("failed: {e}");
+            return vec![BenchRow { name: "fibers".into(), min: 0.0, median: 0.0, max: 0.0, note }];
+        }
+    };
+    let base = spec.fibers.clone().unwrap_or_default();
+    for integrator in [Integrator::Rk4, Integrator::Rk45] {
+        let fs = myomesh_proto::spec::FiberSpec { fibers, integrator, ..base.clone() };
+        let name = format!(
+            "fibers {fibers}×{fibers} {} (z {}…{})",
+            match integrator {
+                Integrator::Rk4 => "rk4 h = 0.01",
+                Integrator::Rk45 => "rk45",
+                Integrator::Euler => "euler",
+            },
+            fs.z_range[0],
+            fs.z_range[1]
+        );
+        rows.push(time(
+            &name,
+            repeat,
+            || crate::fiber_pipeline::fibers3d(&surface, &spec.mesh, &fs, &Silent),
+            |r| match r {
+                Ok(r) => {
+                    let q = crate::fibers::quality(&r.with_boundary);
+                    let trace =
+                        r.stage_seconds.iter().find(|s| s.0 == "trace").map_or(0.0, |s| s.1);
+                    format!(
+                        "trace {trace:.2} s; {} folded, {} degenerate quads",
+                        q.sections.folded_quads, q.sections.degenerate_quads
+                    )
+                }
+                Err(e) => format!("failed: {e}"),
+            },
+        ));
+    }
+    let fs = myomesh_proto::spec::FiberSpec { fibers, ..base };
+    let start = Instant::now();
+    let c = crate::fiber_pipeline::compare_integrators(&surface, &spec.mesh, &fs);
+    let t = start.elapsed().as_secs_f64();
+    let note = match c {
+        Ok(c) => format!(
+            "trace rk4 {:.2} s vs rk45 {:.2} s; {} fibers: deviation max {:.3} %, mean {:.4} % of the element length",
+            c.rk4_seconds,
+            c.rk45_seconds,
+            c.compared,
+            100.0 * c.max_deviation,
+            100.0 * c.mean_deviation
+        ),
+        Err(e) => format!("failed: {e}"),
+    };
+    rows.push(BenchRow { name: "rk45 vs rk4 key fibers".into(), min: t, median: t, max: t, note });
+    rows
+}
+
 /// The serial mesher on `spec`'s surface: STL read, slicing and meshing, in memory, with and
 /// without improvement.
 pub fn mesher(spec: &JobSpec, repeat: usize) -> Vec<BenchRow> {

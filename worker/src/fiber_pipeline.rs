@@ -194,6 +194,77 @@ pub fn fibers3d(
     })
 }
 
+/// RK4 at the seed's h against the error-controlled integrator on the same mesh, flow and
+/// seeds (the `bench` row): wall times of tracing and the deviation of the sampled fibers.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TraceComparison {
+    pub rk4_seconds: f64,
+    pub rk45_seconds: f64,
+    /// Fibers traced to both ends by both integrators, and compared.
+    pub compared: usize,
+    /// Largest and mean distance between corresponding fiber points, in fiber element
+    /// lengths.
+    pub max_deviation: f64,
+    pub mean_deviation: f64,
+}
+
+/// Traces the key fibers of `spec` with RK4 at h = `spec.step` and with
+/// [`Integrator::Rk45`], and compares the fibers (sampled at the fiber levels) that both
+/// traced to both end planes.
+pub fn compare_integrators(
+    surface: &Surface,
+    mesh: &MeshSpec,
+    spec: &FiberSpec,
+) -> Result<TraceComparison, FiberError> {
+    let progress = crate::progress::Silent;
+    let key_n = (spec.fibers - 1) / (spec.fine + 1) + 1;
+    let mesh_spec = MeshSpec { z_range: spec.z_range, ..mesh.clone() };
+    let m = pipeline::mesh3d(surface, &mesh_spec, &MeshParams::default(), &progress)?;
+    let lp = LaplaceParams { refinement: spec.refinement, ..LaplaceParams::default() };
+    let potential = laplace::solve(&m.mesh, &lp)?;
+    let n_points =
+        fibers::points_for_element_length(spec.z_range[0], spec.z_range[1], spec.element_length);
+    let mid_ring = mid_section(surface, &m.mesh, mesh.multiple_loops)?;
+    let run = |integrator| {
+        let s = FiberSpec { integrator, ..spec.clone() };
+        let t = Instant::now();
+        let r = key_fibers(&m.mesh, &potential, &s, key_n, n_points, &mid_ring, &progress);
+        r.map(|(k, _)| (k, t.elapsed().as_secs_f64()))
+    };
+    let (a, ta) = run(Integrator::Rk4)?;
+    let (b, tb) = run(Integrator::Rk45)?;
+    let both = |t: &(Termination, Termination)| {
+        t.0 == Termination::ReachedEnd && t.1 == Termination::ReachedEnd
+    };
+    let (mut max, mut sum, mut count, mut compared) = (0.0f64, 0.0, 0usize, 0usize);
+    for j in 1..key_n - 1 {
+        for i in 1..key_n - 1 {
+            let f = j * key_n + i;
+            let ok = a.grid.valid[f]
+                && b.grid.valid[f]
+                && both(&a.terminations[f])
+                && both(&b.terminations[f]);
+            if !ok {
+                continue;
+            }
+            compared += 1;
+            for (p, q) in a.grid.fiber(i, j).iter().zip(b.grid.fiber(i, j)) {
+                let d = (p - q).norm() / spec.element_length;
+                max = max.max(d);
+                sum += d;
+                count += 1;
+            }
+        }
+    }
+    Ok(TraceComparison {
+        rk4_seconds: ta,
+        rk45_seconds: tb,
+        compared,
+        max_deviation: max,
+        mean_deviation: sum / count.max(1) as f64,
+    })
+}
+
 struct KeyGrid {
     grid: FiberGrid,
     terminations: Vec<(Termination, Termination)>,
@@ -807,4 +878,50 @@ fn untangle(sections: &[Vec<Point2>], grid: &mut FiberGrid) -> usize {
 pub fn level_point(grid: &FiberGrid, i: usize, j: usize, k: usize) -> Point2 {
     let p = grid.fiber(i, j)[k];
     Point2::new(p.x, p.y)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synth::{MuscleShape, Resolution};
+
+    /// Property over the generated muscles: wherever the mesher succeeds, both fiber grids
+    /// have no folded or degenerate cross-section quad at any level, and the surface fibers
+    /// lie on the cross-section.
+    #[test]
+    fn synthetic_muscles_give_fold_free_fiber_grids() {
+        let shapes = ["fusiform", "elliptic", "concave", "grooved", "tilted", "kidney", "bent"];
+        let mut ran = 0;
+        for name in shapes {
+            let Some(shape) = MuscleShape::named(name) else { continue };
+            let surface = shape.surface(Resolution::default());
+            let l = shape.length;
+            let spec = FiberSpec {
+                z_range: [0.2 * l, 0.8 * l],
+                fibers: 9,
+                step: 0.2,
+                element_length: 1.0,
+                integrator: Integrator::Rk45,
+                ..FiberSpec::default()
+            };
+            let r = match fibers3d(&surface, &MeshSpec::default(), &spec, &crate::progress::Silent)
+            {
+                Ok(r) => r,
+                // The 3D mesh is another stage's guarantee; the fibers' is checked where it
+                // exists.
+                Err(FiberError::Mesh(e)) => {
+                    eprintln!("{name}: no mesh ({e})");
+                    continue;
+                }
+                Err(e) => panic!("{name}: {e}"),
+            };
+            for g in [&r.with_boundary, &r.no_boundary] {
+                let q = fibers::quality(g);
+                assert!(q.sections.is_valid(), "{name} {}×{}: {:?}", g.nx, g.ny, q.sections);
+                assert!(q.angle_variance.is_finite());
+            }
+            ran += 1;
+        }
+        assert!(ran >= 3, "only {ran} shapes meshed");
+    }
 }

@@ -102,3 +102,38 @@ fn biceps_fibers_are_valid_inside_and_rising() {
         assert_eq!([p.x, p.y, p.z], f.point(ix[1], n - 1, iz[3]));
     }
 }
+
+/// The issue "Every muscle meshes cleanly": 17 × 17 fibers on the biceps have no folded or
+/// degenerate quad at any level of either file, the arccos angle variance is finite, and
+/// `quality.json` holds what the files give.
+#[test]
+fn biceps_17x17_cross_sections_have_no_folds() {
+    let dir = Scratch::new("fibers-17-folds");
+    let report = run(17, &dir);
+    for (q, name) in [
+        (&report.with_boundary, "17x17fibers.bin"),
+        (&report.no_boundary, "15x15fibers.no_boundary.bin"),
+    ] {
+        assert_eq!((q.folded_quads, q.degenerate_quads), (0, 0), "{name}: {q:?}");
+        assert!(q.angle_variance.is_finite() && q.min_corner_angle_deg > 0.0, "{q:?}");
+        let f = FiberFile::read(&dir.path().join(name)).unwrap();
+        let mut grid = myomesh_worker::fibers::FiberGrid::new(f.nx(), f.ny(), f.n_points());
+        for j in 0..f.ny() {
+            for i in 0..f.nx() {
+                let pts: Vec<_> = f
+                    .fiber(i, j)
+                    .iter()
+                    .map(|p| myomesh_worker::geom::Point3::new(p[0], p[1], p[2]))
+                    .collect();
+                grid.set(i, j, &pts);
+            }
+        }
+        let back = myomesh_worker::fibers::quality(&grid);
+        assert_eq!(back.angle_variance, q.angle_variance, "{name}");
+        assert_eq!(back.sections.folded_quads, 0);
+    }
+    assert!(
+        report.with_boundary.length_variance < 2.0 * report.no_boundary.length_variance,
+        "{report:?}"
+    );
+}

@@ -34,7 +34,7 @@ pub struct FoldParams {
     /// How far along the ring a grid corner may move to where the ring turns, in spacings
     /// of its boundary neighbours. Default 3.
     pub corner_reach: f64,
-    /// Sweeps of the node-wise max-min optimisation after the re-embedding. Default 20.
+    /// Sweeps of the node-wise max-min optimisation after the re-embedding. Default 100.
     pub greedy_sweeps: usize,
 }
 
@@ -46,7 +46,7 @@ impl Default for FoldParams {
             relax_sweeps: 2000,
             max_radius: usize::MAX,
             corner_reach: 3.0,
-            greedy_sweeps: 20,
+            greedy_sweeps: 100,
         }
     }
 }
@@ -204,7 +204,7 @@ impl<'a> Ring<'a> {
 /// first), each once.
 pub fn boundary_cycle(nx: usize, ny: usize) -> Vec<usize> {
     let mut v = Vec::with_capacity(2 * (nx + ny));
-    v.extend((0..nx - 1).map(|i| i));
+    v.extend(0..nx - 1);
     v.extend((0..ny - 1).map(|j| j * nx + nx - 1));
     v.extend((1..nx).rev().map(|i| (ny - 1) * nx + i));
     v.extend((1..ny).rev().map(|j| j * nx));

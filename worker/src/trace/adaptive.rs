@@ -302,7 +302,7 @@ impl Tracer<'_> {
                 break;
             }
             s += dz / k7.z;
-            if !(s > 0.0) {
+            if s.is_nan() || s <= 0.0 {
                 break;
             }
         }
