@@ -169,7 +169,7 @@ fn sample_with_drift(
                 best = Some((score, change, d, pts));
             }
         }
-        if best.as_ref().is_some_and(|b| b.0 < 0.5 * target) {
+        if best.as_ref().is_some_and(|b| b.0 < 0.5 * CORNER_TURN_TARGET) {
             // Still a poor corner: search the whole drift window, continuity yields.
             let steps = (MAX_DRIFT / DRIFT_STEP * 2.0).ceil() as i64;
             for c in -steps..=steps {
