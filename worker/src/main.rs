@@ -87,7 +87,9 @@ enum Command {
         /// m: fine fibers interpolated between traced key fibers ((m+1) must divide N−1).
         #[arg(long, default_value_t = 0)]
         fine: usize,
-        /// Streamline integrator: euler (the seed's) or rk4.
+        /// Streamline integrator: euler (the seed's), rk4 (default, fixed step --step), or rk45
+        /// (alias adaptive: Dormand–Prince 5(4), error-controlled steps up to one element edge,
+        /// tolerance 1e-5 of the fiber element length, --step the smallest step; about 4× faster).
         #[arg(long, default_value = "rk4", value_parser = parse_integrator)]
         integrator: Integrator,
         /// Integration step in surface units (the seed: 0.01).
