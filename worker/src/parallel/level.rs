@@ -23,7 +23,7 @@ use std::time::Instant;
 /// four faces on the surface (reference §2.3 step 2).
 pub fn initial_border(ctx: &Context) -> Result<Border, String> {
     let n = ctx.spec.border_points_x();
-    let nz = 2 * ((ctx.spec.elements_z + 1) / 2) + 1;
+    let nz = 2 * ctx.spec.elements_z.div_ceil(2) + 1;
     let [zb, zt] = ctx.spec.z_range;
     let (zmin, zmax) = ctx.surface.z_range();
     if zb < zmin || zt > zmax {
@@ -88,12 +88,6 @@ pub fn run_level(
     let meshed = refine_and_mesh(ctx, place, parent);
     let (border, sub) = checkpoint(comm, progress, lv, "mesh", meshed)?;
     let (q, _) = crate::quality::evaluate(&sub);
-    if std::env::var("MYOMESH_DEBUG").is_ok() {
-        eprintln!(
-            "[debug] level {} rank {} subdomain mesh: min SJ {:.3}, {} inverted",
-            place.level, place.rank, q.min_scaled_jacobian, q.inverted_elements
-        );
-    }
     let mut mq = [q.min_scaled_jacobian, q.inverted_elements as f64];
     comm.all_reduce(&mut mq[..1], ReduceOp::Min);
     comm.all_reduce(&mut mq[1..], ReduceOp::Sum);
@@ -208,12 +202,6 @@ fn refine_and_mesh(
         let g = match pipeline::mesh_slice(&br, &sp) {
             Ok(g) => g,
             Err(e) if sp.method == Triangulation::Fan => {
-                if std::env::var("MYOMESH_DEBUG").is_ok() {
-                    eprintln!(
-                        "[debug] level {} rank {} slice {k}: cdt fallback",
-                        place.level, place.rank
-                    );
-                }
                 let cdt = SliceParams { method: Triangulation::Cdt, ..sp.clone() };
                 pipeline::mesh_slice(&br, &cdt).map_err(|e2| format!("{e}; with cdt: {e2}"))?
             }
@@ -229,31 +217,6 @@ fn refine_and_mesh(
             improve::untangle_on_ring(&mut g.points, border.n, None, ctx.mesh.domain, &ip);
         }
         grids.push(g.points);
-    }
-    if std::env::var("MYOMESH_DEBUG").is_ok() {
-        let n = border.n;
-        for (k, g) in grids.iter().enumerate() {
-            for j in 0..n - 1 {
-                for i in 0..n - 1 {
-                    let c = [
-                        g[j * n + i],
-                        g[j * n + i + 1],
-                        g[(j + 1) * n + i + 1],
-                        g[(j + 1) * n + i],
-                    ];
-                    for a in 0..4 {
-                        let (p, q, r) = (c[(a + 3) % 4], c[a], c[(a + 1) % 4]);
-                        let cr = (r - q).x * (p - q).y - (r - q).y * (p - q).x;
-                        if cr <= 0.0 {
-                            eprintln!(
-                                "[debug] level {} rank {} slice {k} quad ({i},{j}) corner {a} cross {cr:.3e}",
-                                place.level, place.rank
-                            );
-                        }
-                    }
-                }
-            }
-        }
     }
     let mesh = HexMesh::from_slices(border.n, &grids, &border.z).map_err(|e| e.to_string())?;
     Ok((border, mesh))
