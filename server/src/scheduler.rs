@@ -464,8 +464,17 @@ impl Scheduler {
             }
             q::append_event(&tx, id, e, t)?;
         }
-        let id = id.to_string();
-        self.commit(tx, &[&id])?;
+        let changed = row.info.state == JobState::Assigned
+            || events
+                .iter()
+                .any(|e| !matches!(e, EventKind::State { .. } | EventKind::Artifact { .. }));
+        if changed {
+            let id = id.to_string();
+            self.commit(tx, &[&id])?;
+        } else {
+            // A bare heartbeat changes nothing a reader sees: no view refresh, no SSE wake-up.
+            tx.commit()?;
+        }
         Ok(LeaseReply { cancel: false })
     }
 
