@@ -165,17 +165,6 @@ pub struct FiberReport {
     pub seconds: f64,
     pub stage_seconds: Vec<(String, f64)>,
     pub warnings: Vec<String>,
-}
-
-impl FiberReport {
-    pub fn to_json(&self) -> String {
-        serde_json::to_string_pretty(self).expect("a report always serializes")
-    }
-    pub fn from_json(text: &str) -> Result<FiberReport, serde_json::Error> {
-        serde_json::from_str(text)
-    }
-}
-
     /// Parallel algorithm (Alg. 3): the MPI ranks that worked on the job.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ranks: Option<usize>,
@@ -203,6 +192,17 @@ pub struct ParallelLevelReport {
     pub laplace_unknowns: usize,
     pub laplace_iterations: usize,
     pub laplace_residual: f64,
+}
+
+impl FiberReport {
+    pub fn to_json(&self) -> String {
+        serde_json::to_string_pretty(self).expect("a report always serializes")
+    }
+    pub fn from_json(text: &str) -> Result<FiberReport, serde_json::Error> {
+        serde_json::from_str(text)
+    }
+}
+
 /// Quality of one mesh of a `layers` run (muscle, tendon tube or fat layer).
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct LayerMeshReport {
