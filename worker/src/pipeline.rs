@@ -113,12 +113,9 @@ pub fn mesh3d(
         start_x: spec.start_x,
         grid_corners: grid_corner_points(spec.domain, spec.grid, spec.points_per_ring),
     };
-    let corner_target = if spec.improve {
-        boundary::IMPROVE_CORNER_TURN_TARGET
-    } else {
-        boundary::CORNER_TURN_TARGET
-    };
-    let boundary = boundary::sample_for_corners(&ring_list, &bparams, corner_target)?;
+    // The same boundary points with and without --improve, so that the improved mesh is
+    // compared with (and never worse than) exactly the default one.
+    let boundary = boundary::sample(&ring_list, &bparams)?;
     timer.lap("boundary");
 
     if spec.improve && spec.domain == Domain::Circle1 {
