@@ -296,3 +296,25 @@ fn bench_with_an_unreadable_atlas_exits_5() {
     let err = fails_with(&o, 5);
     assert!(err.contains("benchmarks failed"), "{err}");
 }
+
+/// A long stage that reports nothing (a large spline fit) still shows progress once a second.
+#[test]
+fn long_silent_stages_show_a_heartbeat() {
+    use std::io::Read;
+    let dir = Scratch::new("guard-heartbeat");
+    let s = biceps();
+    let out = dir.path("s.stl");
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_myomesh-worker"))
+        .args(["spline", "--surface", &s, "--rings", "1000", "--points", "1000"])
+        .args(["--out", out.to_str().unwrap()])
+        .stderr(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(2600));
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let mut err = String::new();
+    child.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+    assert!(err.matches("working…").count() >= 2, "no heartbeat in 2.6 s:\n{err}");
+}
