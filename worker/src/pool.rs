@@ -89,6 +89,9 @@ pub fn run(args: &PoolArgs) -> Result<(), PoolError> {
     let shutdown = Arc::new(AtomicBool::new(false));
     let rt = runtime(comm.rank())?;
     watch_sigterm(&rt, shutdown.clone());
+    if comm.rank() == 0 {
+        remove_stale_dirs(args.work_dir.as_deref());
+    }
     if comm.rank() != 0 {
         return follow(comm, args, &shutdown);
     }
@@ -390,6 +393,43 @@ fn watch_sigterm(rt: &tokio::runtime::Runtime, flag: Arc<AtomicBool>) {
     });
 }
 
+/// The host name (`/etc/hostname`, else `$HOSTNAME`, else `localhost`).
+pub(crate) fn host_name() -> String {
+    std::fs::read_to_string("/etc/hostname")
+        .ok()
+        .map(|s| s.trim().to_string())
+        .filter(|s| !s.is_empty())
+        .or_else(|| std::env::var("HOSTNAME").ok())
+        .unwrap_or_else(|| "localhost".into())
+}
+
+/// Job directories of this host start with this, then the process id.
+fn dir_prefix() -> String {
+    let host: String = host_name()
+        .chars()
+        .map(|c| if c.is_ascii_alphanumeric() || c == '-' { c } else { '_' })
+        .collect();
+    format!("myomesh-pool-{host}-")
+}
+
+/// Removes the job directories a pool of this host left behind when it was killed (its
+/// process is gone); directories of other hosts sharing `base` are left alone.
+fn remove_stale_dirs(base: Option<&Path>) {
+    let base = base.map(Path::to_path_buf).unwrap_or_else(std::env::temp_dir);
+    let prefix = dir_prefix();
+    let Ok(entries) = std::fs::read_dir(&base) else { return };
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let Some(pid) = name.strip_prefix(&prefix).and_then(|r| r.split('-').next()) else {
+            continue;
+        };
+        let alive = pid.parse::<u32>().is_ok_and(|p| Path::new(&format!("/proc/{p}")).exists());
+        if !alive && pid.parse::<u32>().is_ok() {
+            let _ = std::fs::remove_dir_all(e.path());
+        }
+    }
+}
+
 /// A job's temporary directory on one rank, removed when the job is over.
 #[derive(Debug)]
 struct JobDir(PathBuf);
@@ -417,7 +457,7 @@ impl JobDir {
             .chars()
             .map(|c| if c.is_ascii_alphanumeric() || c == '-' { c } else { '_' })
             .collect();
-        let dir = base.join(format!("myomesh-pool-{}-r{rank}-{safe}", std::process::id()));
+        let dir = base.join(format!("{}{}-r{rank}-{safe}", dir_prefix(), std::process::id()));
         if dir.exists() {
             std::fs::remove_dir_all(&dir)?;
         }
@@ -447,6 +487,23 @@ mod tests {
         assert_eq!((b.job_id.as_str(), b.attempt, b.spec.surface.as_str()), ("j1", 2, "s1"));
         assert_eq!(bytes, b"solid x");
         assert!(broadcast_job(&comm::SingleRank, None).unwrap().is_none());
+    }
+
+    #[test]
+    fn stale_job_dirs_of_dead_pools_are_removed() {
+        let base = std::env::temp_dir().join(format!("myomesh-pool-stale-{}", std::process::id()));
+        std::fs::create_dir_all(&base).unwrap();
+        // No process has pid 4000000000 (above the kernel's pid_max).
+        let dead = base.join(format!("{}4000000000-r0-job", dir_prefix()));
+        let live = base.join(format!("{}{}-r0-job", dir_prefix(), std::process::id()));
+        let other = base.join("myomesh-pool-otherhost-4000000000-r0-job");
+        for d in [&dead, &live, &other] {
+            std::fs::create_dir_all(d).unwrap();
+        }
+        remove_stale_dirs(Some(&base));
+        let left = (dead.exists(), live.exists(), other.exists());
+        std::fs::remove_dir_all(&base).unwrap();
+        assert_eq!(left, (false, true, true));
     }
 
     #[test]

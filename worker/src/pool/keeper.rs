@@ -19,6 +19,8 @@ pub struct JobFlags {
     pub cancel: AtomicBool,
     /// The server no longer knows the lease as ours: drop the result.
     pub lost: AtomicBool,
+    /// The server said `cancel: true` (as opposed to the pool shutting down).
+    pub server_cancel: AtomicBool,
 }
 
 impl JobFlags {
@@ -27,6 +29,9 @@ impl JobFlags {
     }
     pub fn lost(&self) -> bool {
         self.lost.load(Ordering::SeqCst)
+    }
+    pub fn server_cancel(&self) -> bool {
+        self.server_cancel.load(Ordering::SeqCst)
     }
 }
 
@@ -238,8 +243,9 @@ pub async fn keep(
                 backoff.reset();
                 last_contact = Instant::now();
                 wait = params.flush;
-                if r.cancel && !flags.cancelled() {
+                if r.cancel && !flags.server_cancel() {
                     eprintln!("{log}: cancelled by the server");
+                    flags.server_cancel.store(true, Ordering::SeqCst);
                     flags.cancel.store(true, Ordering::SeqCst);
                 }
             }

@@ -253,7 +253,11 @@ impl Leader {
         let seconds = run.started.elapsed().as_secs_f64();
         let flags = run.progress.flags.clone();
         run.progress.batch.finish();
-        if flags.cancelled() {
+        // On SIGTERM a job that still finished is delivered (the pipeline's stages may not
+        // stop early); one that stopped is abandoned and the server requeues it.
+        let shutting = self.shutdown.load(Ordering::SeqCst);
+        let finished_anyway = shutting && !flags.lost() && !flags.server_cancel() && result.is_ok();
+        if flags.cancelled() && !finished_anyway {
             self.stop_keeper(run.stop, run.keeper);
             let why = if flags.lost() {
                 "the lease was lost; result dropped"
@@ -465,12 +469,7 @@ pub fn failure_code(e: &JobError) -> &'static str {
 
 /// Host name, Slurm job (if any) and process id.
 fn default_name() -> String {
-    let host = std::fs::read_to_string("/etc/hostname")
-        .ok()
-        .map(|s| s.trim().to_string())
-        .filter(|s| !s.is_empty())
-        .or_else(|| std::env::var("HOSTNAME").ok())
-        .unwrap_or_else(|| "localhost".into());
+    let host = super::host_name();
     match std::env::var("SLURM_JOB_ID") {
         Ok(j) => format!("{host}-slurm{j}-{}", std::process::id()),
         Err(_) => format!("{host}-{}", std::process::id()),
