@@ -11,8 +11,9 @@
 //!   variance [rad²]; §3.11b's length measure var(E)/mean(E)² per level, averaged.
 //! * Folded quads: at each level the quads whose corners do not all turn the way most quads
 //!   of that level turn (mixed or reversed turns, or a zero-length edge).
-//! * Pictures of the bottom, centre and top cross-sections (k = 0, n/2, n−1) as SVG and PNG,
-//!   folded quads filled red.
+//! * Pictures of the bottom, centre and top cross-sections (k = 0, n/2, n−1) and of the level
+//!   with the most folded quads (`most_folded`, a second pass) as SVG and PNG, folded quads
+//!   filled red.
 //!
 //! Memory: three rows of fibers and the three pictured levels, whatever the file size.
 
@@ -68,9 +69,32 @@ pub fn examine(path: &Path, params: &ExamineParams) -> Result<ExamineReport, Too
     report.header_text = header.text_lossy();
     report.version2 = header.is_version2();
     report.header_ints = header.params.to_vec();
+    // The level with the most folded quads is pictured too (a second pass over the file).
+    let mut snapshots = acc.snapshots.clone();
+    if let Some((k, folded)) = acc.most_folded()
+        && !acc.picture_levels.contains(&k)
+    {
+        let mut reader = FiberReader::open(path)?;
+        let (mut level, mut z) = (Vec::with_capacity(nx * ny), (0.0, 0usize));
+        while reader.read_fiber_into(&mut fiber)?.is_some() {
+            let ok = !is_invalid(&fiber);
+            level.push(ok.then(|| [fiber[k][0], fiber[k][1]]));
+            if ok {
+                z = (z.0 + fiber[k][2], z.1 + 1);
+            }
+        }
+        let z = z.0 / z.1.max(1) as f64;
+        report.levels.push(LevelReport {
+            name: "most_folded".into(),
+            index: k,
+            z,
+            folded_quads: folded,
+        });
+        snapshots.push(level);
+    }
     if let Some(dir) = &params.pictures {
         let stem = path.file_stem().map_or("fibers".into(), |s| s.to_string_lossy().into_owned());
-        for (level, snapshot) in report.levels.iter().zip(&acc.snapshots) {
+        for (level, snapshot) in report.levels.iter().zip(&snapshots) {
             let pic = QuadPicture::new(nx, ny, snapshot.clone());
             let title = format!("{stem}: {} (k = {}, z = {:.4})", level.name, level.index, level.z);
             let svg = dir.join(format!("{stem}_{}.svg", level.name));
@@ -235,6 +259,14 @@ impl Accumulator {
         self.turns[k][slot] += 1;
     }
 
+    /// The level with the most folded quads and their number, if any quad is folded.
+    fn most_folded(&self) -> Option<(usize, usize)> {
+        let folded = |t: &[usize; 3]| t[2] + t[0].min(t[1]);
+        let (k, n) =
+            self.turns.iter().map(folded).enumerate().max_by_key(|&(k, n)| (n, usize::MAX - k))?;
+        (n > 0).then_some((k, n))
+    }
+
     fn report(&self, nx: usize, ny: usize, np: usize) -> ExamineReport {
         let folded = |t: &[usize; 3]| t[2] + t[0].min(t[1]);
         let (mut lvar, mut levels_with_edges) = (0.0, 0);
@@ -318,7 +350,7 @@ mod tests {
         assert_eq!((r.valid_fibers, r.quads), (20, 4 * 3 * 3));
         assert!(r.levels[0].folded_quads >= 1 && r.levels[1].folded_quads == 0);
         assert_eq!(r.folded_quads, r.levels[0].folded_quads);
-        assert_eq!(r.pictures.len(), 6);
+        assert_eq!(r.pictures.len(), 6, "the most folded level is the bottom one, pictured");
         assert!(r.pictures.iter().all(|p| std::fs::metadata(p).unwrap().len() > 100));
     }
 }

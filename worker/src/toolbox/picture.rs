@@ -137,7 +137,32 @@ impl QuadPicture {
                 pts.join(" ")
             );
         }
+        // Folded quads may be slivers: a red ring around each makes them findable.
+        for c in self.folded_centres() {
+            let p = map(c);
+            s += &format!(
+                "<circle cx=\"{:.2}\" cy=\"{:.2}\" r=\"6\" fill=\"none\" stroke=\"rgb(230,30,30)\" stroke-width=\"1.5\"/>\n",
+                p[0], p[1]
+            );
+        }
         s + "</svg>\n"
+    }
+
+    /// Centroids of the folded quads.
+    fn folded_centres(&self) -> Vec<[f64; 2]> {
+        let qx = self.nx.saturating_sub(1).max(1);
+        self.folded()
+            .iter()
+            .enumerate()
+            .filter(|&(_, &f)| f)
+            .filter_map(|(q, _)| self.quad(q % qx, q / qx))
+            .map(|c| {
+                [
+                    0.25 * (c[0][0] + c[1][0] + c[2][0] + c[3][0]),
+                    0.25 * (c[0][1] + c[1][1] + c[2][1] + c[3][1]),
+                ]
+            })
+            .collect()
     }
 
     /// Grid lines: rows and columns, split at invalid points.
@@ -183,6 +208,14 @@ impl QuadPicture {
         for line in self.lines() {
             for w in line.windows(2) {
                 r.line(map(w[0]), map(w[1]), LINE);
+            }
+        }
+        for c in self.folded_centres() {
+            let p = map(c);
+            let ring = [[-6.0, -6.0], [6.0, -6.0], [6.0, 6.0], [-6.0, 6.0]];
+            for e in 0..4 {
+                let (a, b) = (ring[e], ring[(e + 1) % 4]);
+                r.line([p[0] + a[0], p[1] + a[1]], [p[0] + b[0], p[1] + b[1]], FOLDED);
             }
         }
         r
