@@ -1,7 +1,7 @@
 //! The parallel algorithm (Alg. 3) run as a user runs it: `mpirun -n 8 myomesh-worker fibers
 //! --algorithm parallel --level 1 …` on the biceps, plus the agreement and failure tests.
 
-use crate::support::{have_mpirun, mpirun};
+use crate::support::{have_mpirun, mpirun, serial};
 use myomesh_proto::fibers::FiberFile;
 use myomesh_worker::fibers::FiberGrid;
 use myomesh_worker::geom::Point3;
@@ -76,6 +76,7 @@ fn json_number(text: &str, key: &str) -> f64 {
 /// fibers of the other; the level-0 mesh and potential of rank 0 identical to a 1-rank run.
 #[test]
 fn level_one_on_eight_ranks() {
+    let _one_at_a_time = serial();
     let Some(stl) = data("biceps_full.stl") else {
         eprintln!("skipped: no biceps_full.stl");
         return;
@@ -142,6 +143,7 @@ fn level_one_on_eight_ranks() {
 /// stage named, quickly and without MPI_Abort.
 #[test]
 fn failure_on_one_rank_ends_the_job_everywhere() {
+    let _one_at_a_time = serial();
     let Some(stl) = data("biceps_full.stl") else { return };
     if !have_mpirun() {
         return;
@@ -165,6 +167,7 @@ fn failure_on_one_rank_ends_the_job_everywhere() {
 /// Fewer ranks than 8^ℓ: the same clear error on every rank before any work.
 #[test]
 fn too_few_ranks_is_refused_on_every_rank() {
+    let _one_at_a_time = serial();
     let Some(stl) = data("biceps_full.stl") else { return };
     if !have_mpirun() {
         return;

@@ -46,3 +46,10 @@ pub fn run_child(n: usize, name: &str) -> String {
 pub fn is_child(name: &str) -> bool {
     std::env::var(CHILD).is_ok_and(|v| v == name)
 }
+
+/// MPI tests run one at a time (8 ranks already oversubscribe the machine; timings would
+/// measure the other test).
+pub fn serial() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
