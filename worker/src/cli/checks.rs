@@ -185,7 +185,8 @@ pub fn surface_triangles(path: &Path) -> usize {
 #[derive(Debug)]
 pub struct Snapshot {
     out: PathBuf,
-    /// The output was a directory (or will be one); its entries with their modification times.
+    /// The entries of the output (a directory's, or the file and its `.json`) with their
+    /// modification times; `None`: too many to sweep safely.
     entries: Option<HashMap<PathBuf, Option<SystemTime>>>,
     existed: bool,
     /// Folders the command may create above `out` that did not exist.
@@ -196,21 +197,29 @@ fn modified(p: &Path) -> Option<SystemTime> {
     std::fs::metadata(p).and_then(|m| m.modified()).ok()
 }
 
+/// The entries of `dir` two levels deep (commands write at most into one level of
+/// sub-folders), at most [`MAX_LISTED`] of them: `--out` naming a large tree stays cheap.
 fn list(dir: &Path) -> HashMap<PathBuf, Option<SystemTime>> {
     let mut map = HashMap::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
+    let mut stack = vec![(dir.to_path_buf(), 0)];
+    while let Some((d, depth)) = stack.pop() {
         let Ok(rd) = std::fs::read_dir(&d) else { continue };
         for entry in rd.flatten() {
             let p = entry.path();
-            if p.is_dir() {
-                stack.push(p.clone());
+            if p.is_dir() && depth < 1 {
+                stack.push((p.clone(), depth + 1));
             }
             map.insert(p.clone(), modified(&p));
+            if map.len() >= MAX_LISTED {
+                return map;
+            }
         }
     }
     map
 }
+
+/// The most entries a snapshot records.
+const MAX_LISTED: usize = 100_000;
 
 impl Snapshot {
     /// Records `out` of `command` before it runs.
@@ -229,7 +238,8 @@ impl Snapshot {
             }
             Some(map)
         } else {
-            Some(list(out))
+            // A tree too large to list is not swept at all.
+            Some(list(out)).filter(|m| m.len() < MAX_LISTED)
         };
         Snapshot { out: out.to_path_buf(), entries, existed: out.exists(), missing_parents }
     }
@@ -245,7 +255,7 @@ impl Snapshot {
                 return removed;
             }
         }
-        let before = self.entries.clone().unwrap_or_default();
+        let Some(before) = self.entries.clone() else { return removed };
         let now = if file_output(command) {
             [self.out.clone(), json_beside(&self.out)]
                 .into_iter()
