@@ -425,7 +425,9 @@ fn a_job_of_a_killed_pool_is_requeued_and_finished_by_a_new_pool() {
     let limit = Duration::from_secs(40);
     s.wait(&job.id, limit, |j| j.state == JobState::Running && j.progress > 0.0);
     s.kill_pool(0);
+    let t0 = Instant::now();
     let requeued = s.wait(&job.id, limit, |j| j.state == JobState::Queued);
+    eprintln!("service: killed pool's job requeued after {:.2} s", t0.elapsed().as_secs_f64());
     assert_eq!(requeued.attempts, 1);
     s.start_pool();
     let done = s.wait(&job.id, Duration::from_secs(60), |j| j.state.is_final());
@@ -488,6 +490,7 @@ fn a_cancelled_job_frees_its_pool_within_seconds() {
     let next = s.wait(&next.id, limit, |j| j.state.is_final());
     assert_eq!(next.state, JobState::Succeeded, "{:?}", next.error);
     let freed = t0.elapsed();
+    eprintln!("service: cancel → next job succeeded after {:.2} s", freed.as_secs_f64());
     assert!(freed < Duration::from_secs(15), "the pool took {freed:?} to take the next job");
     assert_eq!(s.job(&slow.id).state, JobState::Cancelled);
 }
