@@ -48,14 +48,23 @@ pub enum FiberError {
     Trace(#[from] trace::TraceError),
     #[error(
         "none of the {traced} streamlines reached both end planes; the flow field or the step is \
-         unusable here (try --step 0.01, --refinement 2, or check the z-range)"
+         unusable here (try fibers.step = 0.01, fibers.refinement = 2, or check the z-range)"
     )]
     NothingTraced { traced: usize },
     #[error(
         "{invalid} of {total} fibers stayed invalid after repair (no valid neighbours on both \
-         sides); try a smaller --step, --refinement 2, or a z-range further inside the muscle"
+         sides); try a smaller fibers.step, fibers.refinement = 2, or a z-range further inside \
+         the muscle"
     )]
     Unrepaired { invalid: usize, total: usize },
+    /// `Progress::cancelled()` turned true (a pool's job was cancelled); checked between stages.
+    #[error("cancelled")]
+    Cancelled,
+}
+
+/// Ends a run between stages once its job was cancelled.
+fn stop_if_cancelled(progress: &dyn Progress) -> Result<(), FiberError> {
+    if progress.cancelled() { Err(FiberError::Cancelled) } else { Ok(()) }
 }
 
 /// Everything a fiber run produced.
@@ -100,6 +109,7 @@ pub fn fibers3d(
     let mesh_spec = MeshSpec { z_range: spec.z_range, ..mesh.clone() };
     let m = pipeline::mesh3d(surface, &mesh_spec, &MeshParams::default(), progress)?;
     lap("mesh", &mut t);
+    stop_if_cancelled(progress)?;
 
     let lp = LaplaceParams {
         element: match spec.element {
@@ -117,6 +127,7 @@ pub fn fibers3d(
     let potential = laplace::solve(&m.mesh, &lp)?;
     progress.report(Stage::Laplace, 1, 1);
     lap("laplace", &mut t);
+    stop_if_cancelled(progress)?;
 
     let n_points =
         fibers::points_for_element_length(spec.z_range[0], spec.z_range[1], spec.element_length);

@@ -422,6 +422,18 @@ fn parse_algorithm(s: &str) -> Result<FiberAlgorithm, String> {
 /// `fibers --algorithm parallel`: the MPI world (one rank without mpirun), the job collective
 /// on all ranks; rank 0 prints the summary.
 fn parallel_fibers(quiet: bool, spec: &mut JobSpec, out: &Path, display: &Display) -> Result<()> {
+    parallel_fibers_in(quiet, spec, Path::new("."), out, display)
+}
+
+/// Runs a parallel fiber job on the MPI world (one rank without `mpirun`); `base` resolves a
+/// relative surface path.
+fn parallel_fibers_in(
+    quiet: bool,
+    spec: &mut JobSpec,
+    base: &Path,
+    out: &Path,
+    display: &Display,
+) -> Result<()> {
     use myomesh_worker::comm::{self, Comm};
     if let Some(f) = spec.fibers.as_mut() {
         f.fibers = f.fibers_with_boundary();
@@ -430,7 +442,7 @@ fn parallel_fibers(quiet: bool, spec: &mut JobSpec, out: &Path, display: &Displa
     let world = comm::world();
     let single = comm::SingleRank;
     let comm: &dyn Comm = world.as_deref().unwrap_or(&single);
-    let files = job::run_job(spec, Path::new("."), out, display, comm)?;
+    let files = job::run_job(spec, base, out, display, comm)?;
     if comm.rank() == 0 && !quiet {
         for f in &files {
             println!("wrote {}", f.display());
@@ -566,7 +578,13 @@ fn run(cli: &Cli) -> Result<()> {
             })?;
             let base = spec.parent().unwrap_or(Path::new("."));
             checks::job(&job, base, Some(out))?;
-            if job.fibers.is_some() {
+            let parallel =
+                job.fibers.as_ref().is_some_and(|f| f.algorithm == FiberAlgorithm::Parallel);
+            if parallel {
+                // The same collective dispatcher the pool calls: under `mpirun -n 8^ℓ`.
+                let mut job = job;
+                parallel_fibers_in(cli.quiet, &mut job, base, out, &display)?;
+            } else if job.fibers.is_some() {
                 let output = job::run_fibers(&job, base, out, &display)?;
                 summarize_fibers(cli.quiet, &output);
             } else {
