@@ -96,7 +96,7 @@ pub fn mesh3d(
     for s in &sliced {
         if !s.dropped_areas.is_empty() {
             warnings.push(format!(
-                "slice {} at z = {}: kept the largest loop, dropped {} other(s) of area {}",
+                "slice {} at z = {}: kept the loop continuing the slice below (the largest on the first), dropped {} other(s) of area {}",
                 s.ring.index,
                 s.ring.z,
                 s.dropped_areas.len(),

@@ -106,7 +106,13 @@ pub fn slice(
     params: &RingParams,
 ) -> Result<Vec<SliceResult>, SliceError> {
     let index = ZIndex::new(surface);
-    zs.iter().enumerate().map(|(k, &z)| slice_at(surface, &index, k, z, params)).collect()
+    let mut out: Vec<SliceResult> = Vec::with_capacity(zs.len());
+    for (k, &z) in zs.iter().enumerate() {
+        let prev = out.last().map(|r| &r.ring);
+        let r = slice_following(surface, &index, k, z, params, prev)?;
+        out.push(r);
+    }
+    Ok(out)
 }
 
 /// Triangles sorted by their lowest z, to find the ones a plane can cut without a full scan.
@@ -155,6 +161,22 @@ pub fn slice_at(
     index: usize,
     z: f64,
     params: &RingParams,
+) -> Result<SliceResult, SliceError> {
+    slice_following(surface, zindex, index, z, params, None)
+}
+
+/// [`slice_at`], continuing `prev` (the ring kept on the slice below): under
+/// [`MultipleLoops::Largest`] the kept loop is the one that overlaps `prev` most (most of its
+/// points inside), so one head is followed continuously; the largest only without `prev` or
+/// when no loop overlaps it (issue 9: the largest loop switched between the biceps' heads
+/// above z ≈ 287 and the hexahedra bridged the gap).
+pub fn slice_following(
+    surface: &Surface,
+    zindex: &ZIndex,
+    index: usize,
+    z: f64,
+    params: &RingParams,
+    prev: Option<&Ring>,
 ) -> Result<SliceResult, SliceError> {
     // On-plane vertices count as above, except on the surface's lowest plane, where they
     // count as below: the plane then sits just above the bottom instead of just below it.
@@ -212,7 +234,7 @@ pub fn slice_at(
         });
     }
     let loops = chain_loops(surface, &nodes, &links, &degree, index, z)?;
-    pick_loop(loops, index, z, params)
+    pick_loop(loops, index, z, params, prev)
 }
 
 /// The cut point of surface edge (a, b) with the plane z: exact at a vertex on the plane.
@@ -286,6 +308,7 @@ fn pick_loop(
     index: usize,
     z: f64,
     params: &RingParams,
+    prev: Option<&Ring>,
 ) -> Result<SliceResult, SliceError> {
     // Loops that enclose no area (a plane touching a vertex or an edge) are not cross-sections.
     loops.retain(|l| l.len() >= 3 && polygon_area(l) != 0.0);
@@ -293,7 +316,20 @@ fn pick_loop(
         return Err(SliceError::Degenerate { index, z, points: 0 });
     }
     let mut areas: Vec<f64> = loops.iter().map(|l| polygon_area(l).abs()).collect();
-    let best = (0..loops.len()).max_by(|&a, &b| areas[a].total_cmp(&areas[b])).unwrap_or(0);
+    let largest = (0..loops.len()).max_by(|&a, &b| areas[a].total_cmp(&areas[b])).unwrap_or(0);
+    let overlap = |l: &[Point2]| {
+        prev.map_or(0, |r| {
+            r.points.iter().filter(|&&q| crate::geom::point_in_polygon(q, l)).count()
+        })
+    };
+    let scores: Vec<usize> = loops.iter().map(|l| overlap(l)).collect();
+    let best = if loops.len() > 1 && scores.iter().any(|&c| c > 0) {
+        (0..loops.len())
+            .max_by(|&a, &b| scores[a].cmp(&scores[b]).then(areas[a].total_cmp(&areas[b])))
+            .unwrap_or(largest)
+    } else {
+        largest
+    };
     if loops.len() > 1 && params.multiple_loops == MultipleLoops::Error {
         areas.sort_by(|a, b| b.total_cmp(a));
         return Err(SliceError::MultipleLoops { index, z, areas });
