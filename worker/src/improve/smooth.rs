@@ -40,7 +40,13 @@ pub struct QualityParams {
 impl Default for QualityParams {
     fn default() -> Self {
         QualityParams {
-            sweeps: 8,
+            // Off by default: measured on the biceps (43 slices, fan + circle 2), 8 sweeps
+            // with sliding boundary nodes raise neither the hexahedra's minimum scaled Jacobian
+            // (0.0137 either way: it sits at a grid corner on a flat ring stretch) nor the
+            // angles, and they stretch the boundary layer (rel. edge-length std 0.412 against
+            // 0.153, max aspect ratio 284 against 42). The seed's smoothing and the shape
+            // optimisation before it give the better mesh; set sweeps > 0 to study the pass.
+            sweeps: 0,
             target_sine: 0.342_020_143_325_668_7,
             delta: 1e-3,
             first_step: 0.1,
