@@ -102,7 +102,9 @@ pub fn run_level(
     }
     let global = gather_mesh(comm, place, &sub);
     let solved = match &global {
-        Some(m) => solve(ctx, m).map(Some),
+        Some(m) => {
+            check_global(ctx, place, sub.nx, sub.nz, m).and_then(|_| solve(ctx, m)).map(Some)
+        }
         None => Ok(None),
     };
     let solved = solved.and_then(|p| ctx.injected(place.rank, place.level, "laplace").map(|_| p));
@@ -208,8 +210,13 @@ fn refine_and_mesh(
             Err(e) => return Err(e.to_string()),
         };
         let mut g = g;
-        let ip =
-            ImproveParams { seed: ctx.mesh.seed.wrapping_add(k as u64), ..params.improve.clone() };
+        // Seeded by the global slice index: the slice shared with the z-neighbour (this
+        // subdomain's top, its bottom) is meshed identically on both ranks.
+        let global_k = place.z * (border.z.len() - 1) + k;
+        let ip = ImproveParams {
+            seed: ctx.mesh.seed.wrapping_add(global_k as u64),
+            ..params.improve.clone()
+        };
         if ctx.spec.improve_mesh {
             improve::untangle_on_ring(&mut g.points, border.n, None, ctx.mesh.domain, &ip);
             improve::improve_on_ring(&mut g.points, border.n, None, ctx.mesh.domain, &ip);
@@ -218,8 +225,148 @@ fn refine_and_mesh(
         }
         grids.push(g.points);
     }
-    let mesh = HexMesh::from_slices(border.n, &grids, &border.z).map_err(|e| e.to_string())?;
+    let mut mesh = HexMesh::from_slices(border.n, &grids, &border.z).map_err(|e| e.to_string())?;
+    untangle_in_z(&mut mesh, ctx.spec.refinement.max(1)).map_err(|e| {
+        format!("subdomain ({}, {}, {}) of level {}: {e}", place.x, place.y, place.z, place.level)
+    })?;
     Ok((border, mesh))
+}
+
+/// Elements (i, j, k) of `mesh` that the Laplace solve would reject: refined `rr` times
+/// (trilinearly, like the solver's mesh), some refined element has det J ≤ 0 at one of its
+/// 2³ Gauss points (the solver's test).
+pub fn bad_elements(mesh: &HexMesh, rr: usize) -> Vec<(usize, usize, usize)> {
+    let rr = rr.max(1);
+    let fine = laplace::refine(mesh, rr);
+    let [ex, ey, ez] = fine.elements();
+    let g = [0.5 - 0.5 / 3f64.sqrt(), 0.5 + 0.5 / 3f64.sqrt()];
+    let mut bad = Vec::new();
+    for k in 0..ez {
+        for j in 0..ey {
+            for i in 0..ex {
+                let x = |a: usize, b: usize, c: usize| fine.node(i + a, j + b, k + c).coords;
+                let ok = (0..8).all(|q| {
+                    let xi = [g[q & 1], g[(q >> 1) & 1], g[q >> 2]];
+                    let mut jac = [crate::geom::Vector3::zeros(); 3];
+                    for c in 0..8 {
+                        let ab = [c & 1, (c >> 1) & 1, c >> 2];
+                        let w = |d: usize| if ab[d] == 1 { xi[d] } else { 1.0 - xi[d] };
+                        let s = |d: usize| if ab[d] == 1 { 1.0 } else { -1.0 };
+                        let p = x(ab[0], ab[1], ab[2]);
+                        jac[0] += p * (s(0) * w(1) * w(2));
+                        jac[1] += p * (w(0) * s(1) * w(2));
+                        jac[2] += p * (w(0) * w(1) * s(2));
+                    }
+                    jac[0].cross(&jac[1]).dot(&jac[2]) > 0.0
+                });
+                if !ok {
+                    bad.push((i / rr, j / rr, k / rr));
+                }
+            }
+        }
+    }
+    bad.dedup();
+    bad.sort_unstable();
+    bad.dedup();
+    bad
+}
+
+/// Hexahedra between valid slices can still invert where consecutive slices shear against
+/// each other (a node line that jumps sideways between two heights). Smooths the node lines
+/// of the interior nodes in z (slices 1..nz−2; the first and last slice are shared with the
+/// z-neighbours, the boundary nodes with the lateral ones) around the bad elements, a move
+/// kept only if its slice stays without folded quads, until no element is bad. Errs naming
+/// the slice and element if that does not succeed.
+fn untangle_in_z(mesh: &mut HexMesh, r: usize) -> Result<usize, String> {
+    let (n, nz) = (mesh.nx, mesh.nz);
+    let mut sweeps = 0;
+    loop {
+        let bad = bad_elements(mesh, r);
+        let Some(&(bi, bj, bk)) = bad.first() else { return Ok(sweeps) };
+        if sweeps >= 50 || nz < 3 {
+            let folded = (bk..=bk + 1)
+                .map(|k| improve::count_invalid(&mesh.slice(k), n))
+                .collect::<Vec<_>>();
+            return Err(format!(
+                "{} inverted elements remain after {sweeps} z-smoothing sweeps, first \
+                 ({bi}, {bj}, {bk}) between slices {bk} and {} (folded quads in them: {folded:?})",
+                bad.len(),
+                bk + 1
+            ));
+        }
+        sweeps += 1;
+        let mut ks: Vec<usize> = bad
+            .iter()
+            .flat_map(|&(_, _, k)| k.saturating_sub(2)..=(k + 3).min(nz - 2))
+            .filter(|&k| k >= 1)
+            .collect();
+        ks.sort_unstable();
+        ks.dedup();
+        for k in ks {
+            let mut s = mesh.slice(k);
+            let before = improve::count_invalid(&s, n);
+            for j in 1..n - 1 {
+                for i in 1..n - 1 {
+                    let (a, b) = (mesh.node(i, j, k - 1), mesh.node(i, j, k + 1));
+                    let p = &mut s[j * n + i];
+                    let m = Point2::new(0.5 * (a.x + b.x), 0.5 * (a.y + b.y));
+                    *p = Point2::new(0.5 * (p.x + m.x), 0.5 * (p.y + m.y));
+                }
+            }
+            if improve::count_invalid(&s, n) <= before {
+                let z = mesh.node(0, 0, k).z;
+                for (idx, q) in s.iter().enumerate() {
+                    mesh.nodes[k * n * n + idx] = Point3::new(q.x, q.y, z);
+                }
+            }
+        }
+    }
+}
+
+/// The border's node lines in z (one per ring index) are the sampled streamlines; where a
+/// line kinks sideways by more than half a slice height the subdomain's hexahedra along it
+/// shear to inversion. Such kinks are smoothed (the node moves halfway to the mean of its z
+/// neighbours, points on the surface re-projected onto the cross-section). The first and last
+/// slice (shared with the z-neighbours) stay; a line's result depends on that line alone, so
+/// the lateral neighbours, which hold the same line, smooth it identically.
+#[allow(dead_code)] // not yet called: made the level-1 slices stage stall (under study)
+fn smooth_border_lines(ctx: &Context, b: &mut Border) -> Result<(), String> {
+    let nz = b.z.len();
+    if nz < 3 {
+        return Ok(());
+    }
+    let n = b.n;
+    let on_surface = |idx: usize| {
+        let (i, j) = border::ring_node(n, idx);
+        (i == 0 && b.surface[0])
+            || (i == n - 1 && b.surface[1])
+            || (j == 0 && b.surface[2])
+            || (j == n - 1 && b.surface[3])
+    };
+    let surf: Vec<bool> = (0..4 * (n - 1)).map(on_surface).collect();
+    for _ in 0..20 {
+        let mut moved = false;
+        for k in 1..nz - 1 {
+            let limit = 0.5 * (b.z[k + 1] - b.z[k - 1]) * 0.5;
+            for idx in 0..4 * (n - 1) {
+                let (a, p, e) = (b.rings[k - 1][idx], b.rings[k][idx], b.rings[k + 1][idx]);
+                let mid = Point2::new(0.5 * (a.x + e.x), 0.5 * (a.y + e.y));
+                if (mid - p).norm() <= limit {
+                    continue;
+                }
+                let mut q = Point2::new(0.5 * (p.x + mid.x), 0.5 * (p.y + mid.y));
+                if surf[idx] {
+                    q = border::project_on_polygon(&ctx.section(b.z[k])?, q).0;
+                }
+                b.rings[k][idx] = q;
+                moved = true;
+            }
+        }
+        if !moved {
+            break;
+        }
+    }
+    Ok(())
 }
 
 /// Test hook for the agreement tests: with `MYOMESH_PARALLEL_DUMP=dir`, every rank writes its
@@ -305,6 +452,31 @@ fn gather_mesh(comm: &dyn Comm, place: Place, sub: &HexMesh) -> Option<HexMesh> 
         }
     }
     Some(HexMesh { nx: g, ny: g, nz: gz, nodes })
+}
+
+/// The assembled level mesh before the solve: an inverted element is named by its
+/// subdomain (x, y, z), rank and the subdomain's slices (n × n × nz nodes per subdomain).
+fn check_global(
+    ctx: &Context,
+    place: Place,
+    n: usize,
+    nz: usize,
+    mesh: &HexMesh,
+) -> Result<(), String> {
+    let bad = bad_elements(mesh, ctx.spec.refinement.max(1));
+    let Some(&(i, j, k)) = bad.first() else { return Ok(()) };
+    let (x, y, z) = (i / (n - 1), j / (n - 1), k / (nz - 1));
+    Err(format!(
+        "{} inverted elements in the assembled level-{} mesh, first ({i}, {j}, {k}): subdomain \
+         ({x}, {y}, {z}) (rank {}), element ({}, {}) between its slices {} and {}",
+        bad.len(),
+        place.level,
+        place.rank_of(x, y, z),
+        i % (n - 1),
+        j % (n - 1),
+        k % (nz - 1),
+        k % (nz - 1) + 1
+    ))
 }
 
 fn laplace_params(ctx: &Context) -> LaplaceParams {
