@@ -213,8 +213,12 @@ fn refine_and_mesh(
         // Seeded by the global slice index: the slice shared with the z-neighbour (this
         // subdomain's top, its bottom) is meshed identically on both ranks.
         let global_k = place.z * (border.z.len() - 1) + k;
+        // With the border fixed, the constrained quality pass (off in the serial mesher, where
+        // boundary nodes slide) lowers the fibers' angle variance: ℓ = 1 on the biceps,
+        // 17 × 17: 0.162 with 8 sweeps, 0.194 without.
         let ip = ImproveParams {
             seed: ctx.mesh.seed.wrapping_add(global_k as u64),
+            quality: improve::QualityParams { sweeps: 8, ..params.improve.quality.clone() },
             ..params.improve.clone()
         };
         if ctx.spec.improve_mesh {
