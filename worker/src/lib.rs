@@ -12,34 +12,32 @@
 //! ([`fiber_pipeline`]); [`prepare`], [`imaging`] and [`spline`] make surfaces, [`layers`]
 //! builds tendon and fat meshes around the muscle.
 //!
+//! The folders follow the algorithms: [`surfaces`] (surfaces in), [`mesh`] (Alg. 1),
+//! [`flow`] (Alg. 2), [`parallel`] (Alg. 3 on a [`comm::Comm`]), [`layers`], [`pool`] (the
+//! service's MPI worker pool), [`toolbox`] (fiber-file tools); the stages are re-exported at
+//! the crate root under their short names.
+//!
 //! Stages do no network IO and never print; progress goes through [`progress::Progress`].
-//! [`pipeline`] chains the stages; [`job`] runs a whole job spec from files to files; [`synth`] generates synthetic muscle surfaces
-//! for tests, benchmarks and the demo.
+//! [`pipeline`] chains the stages; [`job`] runs a whole job spec from files to files
+//! ([`job::run_job`] on a communicator); [`synth`] generates synthetic muscle surfaces for
+//! tests, benchmarks and the demo.
 
 pub mod geom;
 pub mod progress;
 pub mod comm;
 pub mod linalg;
-pub mod surface;
-pub mod prepare;
-pub mod imaging;
-pub mod spline;
-pub mod rings;
-pub mod boundary;
-pub mod triangulate;
-pub mod harmonic;
-pub mod quadrangulate;
-pub mod improve;
-pub mod stack;
-pub mod laplace;
-pub mod trace;
-pub mod fibers;
-pub mod layers;
-pub mod quality;
-pub mod output;
-pub mod pipeline;
-pub mod fiber_pipeline;
+pub mod surfaces;
+pub mod mesh;
+pub mod flow;
 pub mod parallel;
+pub mod layers;
+pub mod output;
+// The stages keep their short paths (`crate::rings`, `myomesh_worker::trace`, …).
+pub use flow::{fiber_pipeline, fibers, laplace, trace};
+pub use mesh::{
+    boundary, harmonic, improve, pipeline, quadrangulate, quality, rings, stack, triangulate,
+};
+pub use surfaces::{imaging, prepare, spline, surface};
 pub mod guard;
 pub mod job;
 pub mod pool;
