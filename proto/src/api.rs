@@ -260,15 +260,37 @@ pub struct JobEvent {
 #[serde(tag = "type", rename_all = "snake_case")]
 pub enum EventKind {
     /// The job changed state (`reason` says why: requeued after a lost pool, cancelled by …).
-    State { state: JobState, reason: Option<String> },
-    StageStart { stage: String, level: Option<usize> },
-    StageEnd { stage: String, level: Option<usize>, seconds: f64 },
+    State {
+        state: JobState,
+        reason: Option<String>,
+    },
+    StageStart {
+        stage: String,
+        level: Option<usize>,
+    },
+    StageEnd {
+        stage: String,
+        level: Option<usize>,
+        seconds: f64,
+    },
     /// `done` of `total` units of a stage; `percent` is the whole job's progress, 0–100.
-    Progress { stage: String, level: Option<usize>, done: u64, total: u64, percent: f64 },
+    Progress {
+        stage: String,
+        level: Option<usize>,
+        done: u64,
+        total: u64,
+        percent: f64,
+    },
     /// Something the user should know (repaired streamlines, clamped points, …).
-    Warning { message: String },
+    Warning {
+        message: String,
+    },
     /// A file is ready for download.
-    Artifact { name: String, bytes: u64, sha256: String },
+    Artifact {
+        name: String,
+        bytes: u64,
+        sha256: String,
+    },
 }
 
 impl EventKind {

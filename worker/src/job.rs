@@ -108,9 +108,11 @@ pub fn load_surface(spec: &JobSpec, base: &Path) -> Result<(Surface, Vec<String>
         if o.rotate.is_some() || o.align_z {
             let t = &report.transform;
             warnings.push(format!(
-                "surface transform x' = A·x + b, A = {}, b = {}",
+                "surface transform x' = A·x + b, A = {}, b = ({}, {}, {})",
                 t.linear.map(|r| format!("({}, {}, {})", r[0], r[1], r[2])).join(", "),
-                format!("({}, {}, {})", t.translation[0], t.translation[1], t.translation[2])
+                t.translation[0],
+                t.translation[1],
+                t.translation[2]
             ));
         }
         s

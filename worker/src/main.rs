@@ -640,7 +640,6 @@ fn run(cli: &Cli) -> Result<()> {
                 elements_z: *elements_z,
                 improve_mesh: !*no_improve,
                 max_steps: *max_steps,
-                ..FiberSpec::default()
             });
             checks::job(&spec, Path::new("."), Some(out))?;
             if *algorithm == FiberAlgorithm::Parallel {

@@ -188,7 +188,7 @@ impl Names {
             Some((_, flag)) => flag.to_string(),
             None => base.rsplit('.').next().unwrap_or(base).replace('_', "-"),
         };
-        self.flags.iter().any(|f| *f == name).then(|| format!("--{name}"))
+        self.flags.contains(&name).then(|| format!("--{name}"))
     }
 
     /// One field error in this naming: `--z-range 200:100: …` or `mesh.z_range = [200, 100]: …`.

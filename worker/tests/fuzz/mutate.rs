@@ -82,6 +82,12 @@ pub fn mutate(input: &[u8], rng: &mut Rng) -> Vec<u8> {
     v
 }
 
+/// A mutation of a seed input of the fuzzer's own kind (e.g. a spec field set out of range).
+pub type Mutator = dyn Fn(&[u8], &mut Rng) -> Vec<u8>;
+
+/// An input that panicked, with the panic's message.
+pub type Failure = (Vec<u8>, String);
+
 /// Runs `case` on `cases` mutations of the seeds (half of them by `extra`, if given) (or until `cap` passes), catching panics;
 /// returns the first input that panicked, with its message.
 pub fn fuzz(
@@ -89,9 +95,9 @@ pub fn fuzz(
     cases: usize,
     cap: Duration,
     seed: u64,
-    extra: Option<&dyn Fn(&[u8], &mut Rng) -> Vec<u8>>,
+    extra: Option<&Mutator>,
     case: &dyn Fn(&[u8]),
-) -> (usize, Option<(Vec<u8>, String)>) {
+) -> (usize, Option<Failure>) {
     let scale = std::env::var("MYOMESH_FUZZ_SECONDS")
         .ok()
         .and_then(|s| s.parse::<f64>().ok())
