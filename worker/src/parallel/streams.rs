@@ -64,7 +64,13 @@ pub fn sample_heights(b: &Border) -> Vec<f64> {
 /// (1, 1) continued outwards meets the surface, and moves to the nearby section vertex that
 /// makes its turn most convex where it would be reflex (a reflex turn folds the corner quad
 /// whatever the interior nodes do).
-fn fill_surface(ctx: &Context, b: &Border, grid: &mut FiberGrid, zs: &[f64]) -> Result<(), String> {
+fn fill_surface(
+    ctx: &Context,
+    b: &Border,
+    grid: &mut FiberGrid,
+    zs: &[f64],
+    final_level: bool,
+) -> Result<(), String> {
     let n = b.n;
     let m = n - 1;
     let corners = [(0, 0), (m, 0), (m, m), (0, m)];
@@ -121,6 +127,15 @@ fn fill_surface(ctx: &Context, b: &Border, grid: &mut FiberGrid, zs: &[f64]) -> 
             pts[c] = best.1;
             secs = sections(&pts);
         }
+        if final_level {
+            for (f, sec) in secs.iter_mut().enumerate() {
+                let Some(sec) = sec else { continue };
+                let ends = [surface_face((f + 3) % 4), surface_face((f + 1) % 4)];
+                if let Some(p) = projected_side(&poly, grid, s, f, n, sec, ends) {
+                    *sec = p;
+                }
+            }
+        }
         for (f, sec) in secs.iter().enumerate() {
             let Some(sec) = sec else { continue };
             for (q, p) in sec.iter().enumerate() {
@@ -138,6 +153,59 @@ fn fill_surface(ctx: &Context, b: &Border, grid: &mut FiberGrid, zs: &[f64]) -> 
         }
     }
     Ok(())
+}
+
+/// The last level's surface fibers of face `f` (ring order, as in [`fill_surface`]) at sample
+/// level `s`: every node between the face's two end points is the point of the cross-section
+/// nearest to the fiber one step inside, so the quads of the boundary layer stand square on
+/// the surface wherever the interior fibers run (the equidistant ring section `sec` ignores
+/// them: measured on the biceps, ℓ = 1, those quads held 43 % of the 17 × 17 angle variance).
+/// `None` (keep `sec`) where an inner fiber is invalid or the nearest points do not follow
+/// each other along the section between the end points. Next to a muscle corner (`corner`:
+/// the face before / after this one is on the surface too) the node stays on the section: the
+/// fiber inside the corner is the inner neighbour of both faces' nodes there.
+fn projected_side(
+    poly: &[Point2],
+    grid: &FiberGrid,
+    s: usize,
+    f: usize,
+    n: usize,
+    sec: &[Point2],
+    corner: [bool; 2],
+) -> Option<Vec<Point2>> {
+    let m = n - 1;
+    let inner = |q: usize| match f {
+        0 => (q, 1),
+        1 => (m - 1, q),
+        2 => (m - q, m - 1),
+        _ => (1, m - q),
+    };
+    let total = crate::geom::perimeter(poly);
+    let (_, s0) = border::project_on_polygon(poly, sec[0]);
+    let rel = |p: Point2| (border::project_on_polygon(poly, p).1 - s0).rem_euclid(total);
+    let end = rel(sec[m]);
+    let mut out = sec.to_vec();
+    let (first, stop) = (1 + corner[0] as usize, m - corner[1] as usize);
+    let mut last = if corner[0] { rel(sec[1]) } else { 0.0 };
+    let end = if corner[1] { rel(sec[m - 1]) } else { end };
+    if first >= stop {
+        return None;
+    }
+    for (q, o) in out.iter_mut().enumerate().take(stop).skip(first) {
+        let (i, j) = inner(q);
+        if !grid.valid[j * grid.nx + i] {
+            return None;
+        }
+        let p = grid.fiber(i, j)[s];
+        let (hit, _) = border::project_on_polygon(poly, Point2::new(p.x, p.y));
+        let at = rel(hit);
+        if at <= last || at >= end {
+            return None;
+        }
+        last = at;
+        *o = hit;
+    }
+    Some(out)
 }
 
 /// End point of a surface face at corner `c` and sample level `s`: where the corner is a
@@ -366,6 +434,22 @@ pub fn trace_level(
         (half, half - 1 - place.z, nz - 1, false)
     };
     let mut received: Option<Vec<Option<Vec<Point3>>>> = None;
+    // The last level's seeds: the seed slices of all subdomains smoothed as one grid.
+    if final_level {
+        let seed_z = if place.r == 1 { 0 } else { half };
+        let own = (place.z == seed_z).then(|| sub.slice(seed_level));
+        let seeds = smoothed_seeds(comm, place, n, own.as_deref());
+        if let Some(s) = seeds {
+            received = Some(
+                s.into_iter()
+                    .zip(all_nodes_of(n))
+                    .map(|(p, (i, j))| {
+                        Some(vec![Point3::new(p.x, p.y, sub.node(i, j, seed_level).z)])
+                    })
+                    .collect(),
+            );
+        }
+    }
     let all_nodes: Vec<(usize, usize)> = (0..n).flat_map(|j| (0..n).map(move |i| (i, j))).collect();
     for stage in 0..stages {
         let work = if stage == my_stage {
@@ -435,6 +519,117 @@ pub fn trace_level(
     Ok((grid, counts))
 }
 
+fn all_nodes_of(n: usize) -> Vec<(usize, usize)> {
+    (0..n).flat_map(|j| (0..n).map(move |i| (i, j))).collect()
+}
+
+/// Sweeps of the global seed smoothing at most.
+const SEED_SWEEPS: usize = 500;
+
+/// The seeds of the last level [seed 1.5.4, line 3.9]: the subdomains' meshes at the seed
+/// height (the slice at the vertical centre, shared by the two middle z ranks) form one
+/// structured grid of R·(n − 1) + 1 nodes per direction; its interior nodes — those on the
+/// faces between subdomains included — are smoothed as one grid (the seed's Laplacian
+/// smoothing, 1.5.2: each node to the weighted centre of its eight neighbours, a move kept only
+/// if its four quads stay strictly convex, until it settles), the nodes on the surface fixed.
+/// Each subdomain was smoothed with its own border fixed, so without this the grid kinks at
+/// every face between subdomains (measured on the biceps, ℓ = 1: the x-edges of the 15 × 15
+/// grid at the seed height 0.74–1.58 of their mean). Every rank computes the same smoothing
+/// from the gathered slices and returns its own n × n block (x fastest); `own` is this rank's
+/// seed slice if it holds one. Collective on `comm`.
+fn smoothed_seeds(
+    comm: &dyn Comm,
+    place: Place,
+    n: usize,
+    own: Option<&[Point2]>,
+) -> Option<Vec<Point2>> {
+    let flat: Vec<f64> =
+        own.map(|s| s.iter().flat_map(|p| [p.x, p.y]).collect()).unwrap_or_default();
+    let all = comm.all_gather(&f64s_to_bytes(&flat));
+    let r = place.r;
+    let g = r * (n - 1) + 1;
+    let mut grid = vec![Point2::origin(); g * g];
+    let mut filled = vec![false; g * g];
+    for (q, bytes) in all.iter().enumerate() {
+        let v = bytes_to_f64s(bytes);
+        if v.len() != 2 * n * n {
+            continue;
+        }
+        let pq = Place::new(place.level, q);
+        for j in 0..n {
+            for i in 0..n {
+                let k = (pq.y * (n - 1) + j) * g + pq.x * (n - 1) + i;
+                grid[k] = Point2::new(v[2 * (j * n + i)], v[2 * (j * n + i) + 1]);
+                filled[k] = true;
+            }
+        }
+    }
+    if filled.iter().any(|f| !f) {
+        return None;
+    }
+    smooth_grid(&mut grid, g, SEED_SWEEPS);
+    let half = r / 2;
+    let seed_ranks = if r == 1 { 0..=0 } else { half - 1..=half };
+    seed_ranks.contains(&place.z).then(|| {
+        all_nodes_of(n)
+            .into_iter()
+            .map(|(i, j)| grid[(place.y * (n - 1) + j) * g + place.x * (n - 1) + i])
+            .collect()
+    })
+}
+
+/// Whether quad (qi, qj) of a g × g grid turns strictly with orientation `sign` at every corner.
+fn quad_convex(s: &[Point2], g: usize, qi: usize, qj: usize, sign: f64) -> bool {
+    let q = [s[qj * g + qi], s[qj * g + qi + 1], s[(qj + 1) * g + qi + 1], s[(qj + 1) * g + qi]];
+    (0..4).all(|c| {
+        let (a, b) = (q[(c + 3) % 4] - q[c], q[(c + 1) % 4] - q[c]);
+        sign * (b.x * a.y - b.y * a.x) > 0.0
+    })
+}
+
+/// Gauss–Seidel Laplacian smoothing of the interior nodes of a g × g grid (weights 2 for the
+/// edge neighbours, 1 for the diagonal ones), a move kept only where the node's quads stay
+/// strictly convex (or were not convex before), until the largest move falls below 1e-6 of
+/// the mean edge or after `sweeps` sweeps.
+pub fn smooth_grid(s: &mut [Point2], g: usize, sweeps: usize) {
+    if g < 3 {
+        return;
+    }
+    let sign = if crate::fibers::fold::orientation(s, g, g) < 0.0 { -1.0 } else { 1.0 };
+    let h = (0..g - 1).map(|i| (s[i + 1] - s[i]).norm()).sum::<f64>() / (g - 1) as f64;
+    let quads = |i: usize, j: usize| [(i - 1, j - 1), (i, j - 1), (i - 1, j), (i, j)];
+    for _ in 0..sweeps {
+        let mut largest = 0.0f64;
+        for j in 1..g - 1 {
+            for i in 1..g - 1 {
+                let at = |a: usize, b: usize| s[b * g + a].coords;
+                let c = (at(i - 1, j) + at(i + 1, j) + at(i, j - 1) + at(i, j + 1)) * 2.0
+                    + at(i - 1, j - 1)
+                    + at(i + 1, j - 1)
+                    + at(i - 1, j + 1)
+                    + at(i + 1, j + 1);
+                let new = Point2::from(c / 12.0);
+                let old = s[j * g + i];
+                let was: Vec<bool> =
+                    quads(i, j).iter().map(|&(a, b)| quad_convex(s, g, a, b, sign)).collect();
+                s[j * g + i] = new;
+                let ok = quads(i, j)
+                    .iter()
+                    .zip(&was)
+                    .all(|(&(a, b), &w)| !w || quad_convex(s, g, a, b, sign));
+                if ok {
+                    largest = largest.max((new - old).norm());
+                } else {
+                    s[j * g + i] = old;
+                }
+            }
+        }
+        if largest <= 1e-6 * h {
+            break;
+        }
+    }
+}
+
 /// One rank's work in its pipeline stage.
 fn trace_stage(
     ctx: &Context,
@@ -498,7 +693,7 @@ fn trace_stage(
             }
         }
     }
-    fill_surface(ctx, b, grid, zs)?;
+    fill_surface(ctx, b, grid, zs, final_level)?;
     let r = repair(b, grid, final_level);
     counts.repaired[1] += r[0] as f64;
     counts.repaired[2] += r[1] as f64;

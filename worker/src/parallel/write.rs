@@ -217,6 +217,31 @@ fn read_grid(path: &Path) -> Result<FiberGrid, String> {
     Ok(g)
 }
 
+/// The written grid's levels checked for folded or degenerate quads and untangled where
+/// needed ([`fibers::fold::untangle_level`], surface fibers sliding along the cross-section at
+/// the level's height), as the serial pipeline does: the subdomains' fibers meet at their
+/// faces, and where streamlines converge near a muscle corner the last level's quads can fold.
+/// Returns the number of fiber points moved (0: the grid is unchanged).
+fn untangle(ctx: &Context, grid: &mut FiberGrid) -> Result<usize, String> {
+    let (nx, ny, np) = (grid.nx, grid.ny, grid.n_points);
+    let params = fibers::fold::FoldParams::default();
+    let mut moved = 0;
+    for k in 0..np {
+        let mut level = grid.level(k);
+        if fibers::fold::check_level(&level, nx, ny, &params, None).is_valid() {
+            continue;
+        }
+        let section = ctx.section(grid.fiber(0, 0)[k].z)?;
+        let ring = fibers::fold::Ring::new(&section);
+        moved += fibers::fold::untangle_level(&mut level, nx, ny, Some(&ring), &params).moved;
+        for (f, p) in level.iter().enumerate() {
+            grid.points[f * np + k].x = p.x;
+            grid.points[f * np + k].y = p.y;
+        }
+    }
+    Ok(moved)
+}
+
 #[allow(clippy::too_many_arguments)]
 fn finish_files(
     ctx: &Context,
@@ -229,6 +254,7 @@ fn finish_files(
     ranks: usize,
     t_write: f64,
 ) -> Result<Vec<PathBuf>, String> {
+    let mut finish = finish;
     let t = Instant::now();
     let finals = [out.join(names[0]), out.join(names[1])];
     let mut full = read_grid(&temps[0])?;
@@ -236,6 +262,14 @@ fn finish_files(
     if ctx.spec.corner_stretch {
         // Like the original, the stretch runs on rank 0 on the whole written grid.
         fibers::corner_stretch(&mut full, &fibers::StretchParams::default());
+    }
+    let moved = untangle(ctx, &mut full)?;
+    if moved > 0 {
+        finish.warnings.push(format!(
+            "{moved} fiber points were moved to untangle folded or degenerate cross-section quads"
+        ));
+    }
+    if ctx.spec.corner_stretch || moved > 0 {
         inner = full.without_boundary();
         output::write_fibers_bin(&finals[0], &full, ts)
             .map_err(|e| format!("write {}: {e}", finals[0].display()))?;
