@@ -707,3 +707,44 @@ fn trace_stage(
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The global seed smoothing keeps the boundary, evens out a graded interior and never
+    /// folds a quad.
+    #[test]
+    fn seed_smoothing_evens_a_graded_grid() {
+        let g = 9;
+        let grade = |t: f64| t * t; // nodes crowd towards 0
+        let mut s: Vec<Point2> = (0..g * g)
+            .map(|k| {
+                let (i, j) = (k % g, k / g);
+                let (u, v) = (i as f64 / 8.0, j as f64 / 8.0);
+                let inner = i > 0 && j > 0 && i + 1 < g && j + 1 < g;
+                if inner { Point2::new(grade(u), grade(v)) } else { Point2::new(u, v) }
+            })
+            .collect();
+        let boundary: Vec<Point2> = s.clone();
+        smooth_grid(&mut s, g, 500);
+        for k in 0..g * g {
+            let (i, j) = (k % g, k / g);
+            if i == 0 || j == 0 || i + 1 == g || j + 1 == g {
+                assert_eq!(s[k], boundary[k]);
+            } else {
+                // The uniform grid is the fixed point of the smoothing.
+                let want = Point2::new(i as f64 / 8.0, j as f64 / 8.0);
+                assert!((s[k] - want).norm() < 1e-4, "{k}: {:?}", s[k]);
+            }
+        }
+        let q = crate::fibers::fold::check_level(
+            &s,
+            g,
+            g,
+            &crate::fibers::fold::FoldParams::default(),
+            None,
+        );
+        assert!(q.is_valid());
+    }
+}

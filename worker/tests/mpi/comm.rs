@@ -1,13 +1,12 @@
 //! The MPI communicator on 4 ranks: every operation of `Comm` and the `agree` helper.
 
-use crate::support::{have_mpirun, is_child, run_child, serial};
+use crate::support::{is_child, require_mpirun, run_child, serial};
 use myomesh_worker::comm::{self, Comm, ReduceOp};
 
 #[test]
 fn comm_on_four_ranks() {
     let _one_at_a_time = serial();
-    if !have_mpirun() {
-        eprintln!("skipped: no mpirun");
+    if !require_mpirun() {
         return;
     }
     let out = run_child(4, "comm::child_comm");

@@ -1,7 +1,7 @@
 //! The parallel algorithm (Alg. 3) run as a user runs it: `mpirun -n 8 myomesh-worker fibers
 //! --algorithm parallel --level 1 …` on the biceps, plus the agreement and failure tests.
 
-use crate::support::{have_mpirun, mpirun, serial};
+use crate::support::{mpirun, require_mpirun, serial};
 use myomesh_proto::fibers::FiberFile;
 use myomesh_worker::fibers::FiberGrid;
 use myomesh_worker::geom::Point3;
@@ -81,8 +81,7 @@ fn level_one_on_eight_ranks() {
         eprintln!("skipped: no biceps_full.stl");
         return;
     };
-    if !have_mpirun() {
-        eprintln!("skipped: no mpirun");
+    if !require_mpirun() {
         return;
     }
     let dir = Scratch::new("l1");
@@ -145,7 +144,7 @@ fn level_one_on_eight_ranks() {
 fn failure_on_one_rank_ends_the_job_everywhere() {
     let _one_at_a_time = serial();
     let Some(stl) = data("biceps_full.stl") else { return };
-    if !have_mpirun() {
+    if !require_mpirun() {
         return;
     }
     let dir = Scratch::new("fail");
@@ -169,7 +168,7 @@ fn failure_on_one_rank_ends_the_job_everywhere() {
 fn too_few_ranks_is_refused_on_every_rank() {
     let _one_at_a_time = serial();
     let Some(stl) = data("biceps_full.stl") else { return };
-    if !have_mpirun() {
+    if !require_mpirun() {
         return;
     }
     let dir = Scratch::new("few");

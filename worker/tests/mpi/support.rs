@@ -5,9 +5,29 @@ use std::process::{Command, Output};
 /// The environment variable that tells a re-run test binary which MPI body to execute.
 pub const CHILD: &str = "MYOMESH_MPI_CHILD";
 
-/// Whether `mpirun` exists (MPI tests are skipped with a message if not).
-pub fn have_mpirun() -> bool {
+/// Whether `mpirun` exists.
+fn have_mpirun() -> bool {
     Command::new("mpirun").arg("--version").output().is_ok_and(|o| o.status.success())
+}
+
+/// Set to 1 to skip the MPI tests on a machine without `mpirun`.
+pub const SKIP: &str = "MYOMESH_SKIP_MPI";
+
+/// Whether the MPI tests run: `true` if `mpirun` exists; without it a test fails with a clear
+/// message, unless `MYOMESH_SKIP_MPI=1` asks to skip it (`false`, with a note on stderr). CI
+/// has `mpirun`, so a missing one there is an error, not a silent pass.
+pub fn require_mpirun() -> bool {
+    if have_mpirun() {
+        return true;
+    }
+    if std::env::var(SKIP).is_ok_and(|v| v == "1") {
+        eprintln!("skipped: no mpirun ({SKIP}=1)");
+        return false;
+    }
+    panic!(
+        "mpirun not found: the MPI tests need Open MPI's mpirun on PATH (Debian: apt-get \
+         install openmpi-bin libopenmpi-dev); set {SKIP}=1 to skip them"
+    );
 }
 
 /// `mpirun --oversubscribe -n N program args…` with the environment the machine needs.
