@@ -213,3 +213,112 @@ pub fn table(rows: &[BenchRow]) -> String {
     }
     s
 }
+
+/// The parallel algorithm (Alg. 3) at each ℓ of `levels` on `surface`, z `z_range`: `mpirun
+/// --oversubscribe -n 8^ℓ` of this executable's `fibers --algorithm parallel --level ℓ --fine 0`
+/// (the user's command, files written to a temporary directory), `repeat` times. One row for
+/// the whole job (wall time of the `mpirun`), then one per stage as `quality.json` reports it
+/// (surface, per level: mesh, laplace, ghost layers, trace; write, report), so the growth from
+/// ℓ to ℓ + 1 can be read per stage.
+pub fn parallel(
+    surface: &Path,
+    z_range: (f64, f64),
+    levels: &[usize],
+    repeat: usize,
+) -> Vec<BenchRow> {
+    let failed = |name: String, e: String| BenchRow {
+        name,
+        min: 0.0,
+        median: 0.0,
+        max: 0.0,
+        note: format!("failed: {e}"),
+    };
+    let exe = match std::env::current_exe() {
+        Ok(e) => e,
+        Err(e) => return vec![failed("parallel".into(), e.to_string())],
+    };
+    let mut rows = Vec::new();
+    for &level in levels {
+        let ranks = 8usize.pow(level as u32);
+        let name = format!("parallel ℓ = {level}, {ranks} ranks (z {}…{})", z_range.0, z_range.1);
+        let mut walls = Vec::new();
+        let mut stages: Vec<(String, Vec<f64>)> = Vec::new();
+        let mut note = String::new();
+        for run in 0..repeat.max(1) {
+            let out = std::env::temp_dir()
+                .join(format!("myomesh-bench-parallel-{}-{level}-{run}", std::process::id()));
+            let start = Instant::now();
+            let r = std::process::Command::new("mpirun")
+                .args(["--oversubscribe", "-n", &ranks.to_string()])
+                .arg(&exe)
+                .args(["--quiet", "fibers", "--algorithm", "parallel", "--fine", "0"])
+                .args(["--level", &level.to_string(), "--surface"])
+                .arg(surface)
+                .arg("--z-range")
+                .arg(format!("{}:{}", z_range.0, z_range.1))
+                .arg("--out")
+                .arg(&out)
+                .env("OMPI_ALLOW_RUN_AS_ROOT", "1")
+                .env("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1")
+                .env("OMPI_MCA_rmaps_base_oversubscribe", "1")
+                .output();
+            let wall = start.elapsed().as_secs_f64();
+            let quality = std::fs::read_to_string(out.join("quality.json"));
+            let _ = std::fs::remove_dir_all(&out);
+            let r = match r {
+                Ok(r) => r,
+                Err(e) => {
+                    note = format!("failed: mpirun: {e}");
+                    break;
+                }
+            };
+            if !r.status.success() {
+                let err = String::from_utf8_lossy(&r.stderr);
+                let last = err.lines().rev().find(|l| !l.trim().is_empty()).unwrap_or("");
+                note = format!("failed: {}", last.trim());
+                break;
+            }
+            let q: serde_json::Value = match quality.map_err(|e| e.to_string()).and_then(|s| {
+                serde_json::from_str(&s).map_err(|e: serde_json::Error| e.to_string())
+            }) {
+                Ok(q) => q,
+                Err(e) => {
+                    note = format!("failed: quality.json: {e}");
+                    break;
+                }
+            };
+            walls.push(wall);
+            for s in q["stage_seconds"].as_array().into_iter().flatten() {
+                let (Some(n), Some(t)) = (s[0].as_str(), s[1].as_f64()) else { continue };
+                match stages.iter_mut().find(|x| x.0 == n) {
+                    Some(x) => x.1.push(t),
+                    None => stages.push((n.to_string(), vec![t])),
+                }
+            }
+            let inner = &q["no_boundary"];
+            note = format!(
+                "{}/{} valid; with boundary {:.4} / {:.4}, without {:.4} / {:.4}; {} Laplace unknowns",
+                q["valid_fibers"],
+                q["total_fibers"],
+                q["length_variance"].as_f64().unwrap_or(f64::NAN),
+                q["angle_variance"].as_f64().unwrap_or(f64::NAN),
+                inner["length_variance"].as_f64().unwrap_or(f64::NAN),
+                inner["angle_variance"].as_f64().unwrap_or(f64::NAN),
+                q["laplace_unknowns"]
+            );
+        }
+        let row = |name: String, mut t: Vec<f64>, note: String| {
+            t.sort_by(f64::total_cmp);
+            BenchRow { name, min: t[0], median: t[t.len() / 2], max: t[t.len() - 1], note }
+        };
+        if walls.is_empty() {
+            rows.push(failed(name, note.trim_start_matches("failed: ").to_string()));
+            continue;
+        }
+        rows.push(row(name, walls, note));
+        for (stage, t) in stages {
+            rows.push(row(format!("  ℓ = {level}: {stage}"), t, String::new()));
+        }
+    }
+    rows
+}

@@ -87,11 +87,12 @@ enum Command {
         /// m: fine fibers interpolated between traced key fibers ((m+1) must divide N−1).
         #[arg(long, default_value_t = 0)]
         fine: usize,
-        /// Streamline integrator: euler (the seed's), rk4 (default, fixed step --step), or rk45
-        /// (alias adaptive: Dormand–Prince 5(4), error-controlled steps up to one element edge,
-        /// tolerance 1e-5 of the fiber element length, --step the smallest step; about 4× faster).
-        #[arg(long, default_value = "rk4", value_parser = parse_integrator)]
-        integrator: Integrator,
+        /// Streamline integrator: euler (the seed's), rk4 (fixed step --step; the serial
+        /// algorithm's default), or rk45 (alias adaptive: Dormand–Prince 5(4), error-controlled
+        /// steps up to one element edge, tolerance 1e-5 of the fiber element length, --step the
+        /// smallest step; about 4× faster; the parallel algorithm's default).
+        #[arg(long, value_parser = parse_integrator)]
+        integrator: Option<Integrator>,
         /// Integration step in surface units (the seed: 0.01).
         #[arg(long, default_value_t = 0.01)]
         step: f64,
@@ -320,6 +321,11 @@ enum Command {
         /// rk45, once each) and compare the two integrators' fibers.
         #[arg(long, value_name = "N")]
         fibers: Option<usize>,
+        /// Also time the parallel algorithm at these levels ℓ (e.g. 1,2), on z 72…220: the
+        /// user's `mpirun --oversubscribe -n 8^ℓ … fibers --algorithm parallel` command, whole
+        /// job and per level and stage, --repeat times.
+        #[arg(long, value_name = "LEVELS", value_delimiter = ',')]
+        parallel: Vec<usize>,
     },
     /// Generate a muscle surface, mesh it and print where the results are.
     Demo {
@@ -626,7 +632,11 @@ fn run(cli: &Cli) -> Result<()> {
                 z_range: [mesh.z_range.0, mesh.z_range.1],
                 fibers: *fibers,
                 fine: *fine,
-                integrator: *integrator,
+                integrator: integrator.unwrap_or(if *algorithm == FiberAlgorithm::Parallel {
+                    Integrator::Rk45
+                } else {
+                    Integrator::Rk4
+                }),
                 step: *step,
                 boundary: *bc,
                 refinement: *refinement,
@@ -756,7 +766,7 @@ fn run(cli: &Cli) -> Result<()> {
         Command::FiberStudy { surface, z_range, fibers, step, out } => {
             extra::fiber_study(surface, *z_range, *fibers, *step, out)?
         }
-        Command::Bench { surface, atlas, laplace, repeat, fibers } => {
+        Command::Bench { surface, atlas, laplace, repeat, fibers, parallel } => {
             let spec = JobSpec::new(surface.to_string_lossy());
             checks::job(&spec, Path::new("."), None)?;
             job::load_surface(&spec, Path::new("."))?;
@@ -766,6 +776,15 @@ fn run(cli: &Cli) -> Result<()> {
             }
             if let Some(n) = fibers {
                 rows.extend(myomesh_worker::bench::fibers(&spec, *n, 1));
+            }
+            if !parallel.is_empty() {
+                let z = myomesh_proto::spec::FiberSpec::default().z_range;
+                rows.extend(myomesh_worker::bench::parallel(
+                    surface,
+                    (z[0], z[1]),
+                    parallel,
+                    *repeat,
+                ));
             }
             println!("{}", myomesh_worker::bench::table(&rows));
             if *laplace {
