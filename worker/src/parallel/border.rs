@@ -102,6 +102,35 @@ impl Border {
         Border { n: 2 * self.n - 1, z: self.z.clone(), rings, surface: self.surface }
     }
 
+    /// [`Border::refined`] with the new surface points computed from both neighbours:
+    /// `project(face, z, p, q)` for the point between ring points p and q of a surface face.
+    pub fn refined_between(
+        &self,
+        project: &mut dyn FnMut(usize, f64, Point2, Point2) -> Point2,
+    ) -> Border {
+        let rings = self
+            .rings
+            .iter()
+            .zip(&self.z)
+            .map(|(ring, &z)| {
+                let len = ring.len();
+                let mut out = Vec::with_capacity(2 * len);
+                for b in 0..len {
+                    let (p, q) = (ring[b], ring[(b + 1) % len]);
+                    out.push(p);
+                    let face = segment_face(self.n, b);
+                    out.push(if self.surface[face] {
+                        project(face, z, p, q)
+                    } else {
+                        Point2::from((p.coords + q.coords) * 0.5)
+                    });
+                }
+                out
+            })
+            .collect();
+        Border { n: 2 * self.n - 1, z: self.z.clone(), rings, surface: self.surface }
+    }
+
     /// Bytes for sending to another rank.
     pub fn to_bytes(&self) -> Vec<u8> {
         let mut v = vec![self.n as f64, self.z.len() as f64];
@@ -150,6 +179,17 @@ pub fn project_on_polygon(poly: &[Point2], p: Point2) -> (Point2, f64) {
         s += len2.sqrt();
     }
     (best.0, best.1)
+}
+
+/// The point of the closed polygon `poly` halfway in arc length between the points nearest
+/// to `a` and to `b`, along the shorter of the two arcs between them.
+pub fn arc_midpoint(poly: &[Point2], a: Point2, b: Point2) -> Point2 {
+    let total = crate::geom::perimeter(poly);
+    let (_, sa) = project_on_polygon(poly, a);
+    let (_, sb) = project_on_polygon(poly, b);
+    let ccw = (sb - sa).rem_euclid(total);
+    let (start, end) = if ccw <= 0.5 * total { (a, b) } else { (b, a) };
+    ring_section(poly, start, end, 3)[1]
 }
 
 /// `count` points equidistant in arc length along the closed counter-clockwise polygon from

@@ -172,11 +172,15 @@ fn refine_and_mesh(
     parent: &Border,
 ) -> Result<(Border, HexMesh), String> {
     let mut err = None;
-    let border = parent.refined(&mut |_, z, p| match ctx.section(z) {
-        Ok(poly) => border::project_on_polygon(&poly, p).0,
+    // A new surface point goes to the middle, in arc length, of the shorter section arc
+    // between its two neighbours (the nearest section point to the chord's midpoint can lie
+    // beyond a neighbour where the section curves sharply, near the muscle's ends, and the
+    // reversed pair folds the subdomain's boundary quad there).
+    let border = parent.refined_between(&mut |_, z, a, b| match ctx.section(z) {
+        Ok(poly) => border::arc_midpoint(&poly, a, b),
         Err(e) => {
             err = Some(e);
-            p
+            Point2::from((a.coords + b.coords) * 0.5)
         }
     });
     if let Some(e) = err {
