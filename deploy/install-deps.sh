@@ -2,8 +2,13 @@
 # Installs the system packages myomesh builds against (Open MPI, libclang) on Debian/Ubuntu.
 # Does nothing when they are already there. Needs root (or sudo).
 set -euo pipefail
-# The e2e read-back of the mesh exports (tests/tools/read_meshes.py) needs meshio (and numpy).
-python3 -c "import meshio" 2>/dev/null || python3 -m pip install -q meshio
+# The e2e read-back of the mesh exports (tests/tools/read_meshes.py) needs meshio (and numpy),
+# h5py (meshio's XDMF reader imports it) and vtk (~100 MB download; 15 s here); gmsh reads the
+# .msh files where its wheel installs (a failure is tolerated: the reader then says "SKIP gmsh").
+python3 -c "import meshio, h5py" 2>/dev/null || python3 -m pip install -q meshio h5py
+python3 -c "import vtk" 2>/dev/null || python3 -m pip install -q vtk
+python3 -c "import gmsh" 2>/dev/null || python3 -m pip install -q gmsh \
+  || echo "install-deps: gmsh did not install; the MSH read-back uses meshio only" >&2
 pkgs=(libopenmpi-dev openmpi-bin libclang-dev)
 missing=()
 for p in "${pkgs[@]}"; do

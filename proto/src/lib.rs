@@ -9,6 +9,8 @@
 //! * [`spec`] — the job spec: what a user asks for, with validation of every field.
 //! * [`quality`] — the quality report written as `quality.json`.
 //! * [`estimate`] — ranks, memory, output bytes and time of a job, from its spec alone.
+//! * [`volume`], [`msh`], [`inp`], [`xdmf`] — hexahedral volume meshes and their writers
+//!   (VTK `.vtu` in [`vtk`], Gmsh MSH 4.1, Abaqus `.inp`, XDMF with raw binary data).
 //! * [`api`] — the HTTP service's wire types (server, client and worker pools).
 //!
 //! This is the only crate of the workspace that serializes (serde); the pipeline in
@@ -25,6 +27,7 @@ pub mod toolbox;
 pub mod volume;
 pub mod msh;
 pub mod inp;
+pub mod xdmf;
 pub mod api;
 #[cfg(test)]
 mod test_support;

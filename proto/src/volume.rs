@@ -128,6 +128,22 @@ impl VolumeMesh {
         Ok(())
     }
 
+    /// Appends `other`'s points, cells (renumbered), groups (after this mesh's) and fiber
+    /// directions: a mesh of several parts (muscle, tendons, fat) with their own nodes —
+    /// coincident where the parts touch, not merged. `Err` if the element orders differ.
+    pub fn append(&mut self, other: VolumeMesh) -> Result<(), String> {
+        if other.order != self.order {
+            return Err(format!("cannot join {:?} and {:?} cells", self.order, other.order));
+        }
+        let (offset, first) = (self.points.len() as u32, self.n_cells());
+        self.points.extend(other.points);
+        self.cells.extend(other.cells.iter().map(|&v| v + offset));
+        self.groups
+            .extend(other.groups.into_iter().map(|g| CellGroup { first: g.first + first, ..g }));
+        self.fiber_direction.extend(other.fiber_direction);
+        Ok(())
+    }
+
     /// Cells whose smallest corner Jacobian determinant ([`min_corner_det`]) is not positive
     /// (inverted, degenerate or wrongly ordered). Every writer's output keeps this order, so
     /// a count of 0 here means every reader computes positive Jacobians.
@@ -197,6 +213,18 @@ mod tests {
             }
             assert_eq!(m.non_positive_cells(), 1);
         }
+    }
+
+    #[test]
+    fn appended_parts_keep_their_groups_and_nodes() {
+        let mut m = cube(HexOrder::Linear);
+        let mut t = cube(HexOrder::Linear);
+        t.groups[0].name = "tendon".into();
+        m.append(t).unwrap();
+        m.check().unwrap();
+        assert_eq!((m.n_cells(), m.points.len(), m.groups[1].first), (2, 16, 1));
+        assert_eq!(m.cell(1)[0], 8);
+        assert!(m.append(cube(HexOrder::Quadratic)).is_err());
     }
 
     #[test]

@@ -209,7 +209,7 @@ pub fn write_unstructured_hexes(
         xml.fields("CellData", cell_data)?;
         xml.points(points)?;
         xml.line(3, "<Cells>")?;
-        xml.data_array(4, &DataArray::new("connectivity", 8, Values::I64(&connectivity)))?;
+        xml.data_array(4, &DataArray::new("connectivity", 1, Values::I64(&connectivity)))?;
         xml.data_array(4, &DataArray::new("offsets", 1, Values::I64(&offsets)))?;
         xml.data_array(4, &DataArray::new("types", 1, Values::U8(&types)))?;
         xml.line(3, "</Cells>")?;
@@ -270,7 +270,7 @@ pub fn write_volume_vtu(
         xml.fields("CellData", &cell_data)?;
         xml.points(&mesh.points)?;
         xml.line(3, "<Cells>")?;
-        xml.data_array(4, &DataArray::new("connectivity", n, Values::I64(&connectivity)))?;
+        xml.data_array(4, &DataArray::new("connectivity", 1, Values::I64(&connectivity)))?;
         xml.data_array(4, &DataArray::new("offsets", 1, Values::I64(&offsets)))?;
         xml.data_array(4, &DataArray::new("types", 1, Values::U8(&types)))?;
         xml.line(3, "</Cells>")?;

@@ -43,5 +43,6 @@ pub mod job;
 pub mod pool;
 pub mod synth;
 pub mod study;
+pub mod studies;
 pub mod bench;
 pub mod toolbox;

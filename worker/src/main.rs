@@ -21,6 +21,8 @@ use std::time::Instant;
 mod extra;
 #[path = "cli/toolbox.rs"]
 mod toolbox;
+#[path = "cli/studies.rs"]
+mod studies;
 #[path = "cli/checks.rs"]
 mod checks;
 #[path = "cli/display.rs"]
@@ -48,6 +50,8 @@ struct Cli {
 enum Command {
     #[command(flatten)]
     Toolbox(toolbox::ToolCommand),
+    #[command(flatten)]
+    Studies(studies::StudyCommand),
     /// Run a job spec (JSON); a relative surface path is relative to the spec file.
     Run {
         /// The job spec (JSON; field paths and ranges in the spec reference).
@@ -789,6 +793,7 @@ fn run(cli: &Cli) -> Result<()> {
             }
         }
         Command::Toolbox(t) => toolbox::run(cli.quiet, t)?,
+        Command::Studies(s) => studies::run(cli.quiet, s)?,
         Command::Demo { shape, out } => demo(cli.quiet, shape, out, &display)?,
         Command::Synth { shape, around, along, out } => {
             let s = synth::MuscleShape::named(shape).ok_or_else(|| {

@@ -48,11 +48,12 @@ pub enum ToolCommand {
         #[arg(long, default_value_t = 800)]
         png_size: usize,
     },
-    /// The fibers as VTK: OUT.vts (structured grid) or OUT.vtu (hexahedra, meshio reads it).
+    /// The fibers as VTK, streamed (bounded memory): OUT.vts (structured grid), OUT.vtu
+    /// (hexahedra, meshio reads it) or OUT.vtp (one polyline per valid fiber).
     ToVtk {
         /// The input fiber file (.bin, OpenDiHu format).
         input: PathBuf,
-        /// The output file: .vts (structured grid) or .vtu (hexahedra).
+        /// The output file: .vts (structured grid), .vtu (hexahedra) or .vtp (polylines).
         #[arg(long)]
         out: PathBuf,
     },
@@ -152,7 +153,13 @@ pub enum ToolCommand {
         /// The original's distribute_nodes_equally.
         #[arg(long)]
         distribute_nodes_equally: bool,
-        /// The output file: .vtu, .msh, .inp or .json.
+        /// A further part NAME=FILE.bin (repeatable): a tendon tube's or the fat layer's .bin
+        /// written by `layers`, sampled with the same strides, its own group NAME (physical
+        /// group in .msh, ELSET in .inp, cell data `group` in .vtu/.xdmf); e.g.
+        /// --part tendon_distal=out/tendon_distal.bin --part fat=out/fat.bin.
+        #[arg(long, value_parser = parse_part)]
+        part: Vec<export::PartFile>,
+        /// The output file: .vtu, .msh, .inp, .xdmf (+ raw binary data files) or .json.
         #[arg(long)]
         out: PathBuf,
     },
@@ -272,6 +279,7 @@ pub fn run(quiet: bool, command: &ToolCommand) -> Result<()> {
             quadratic,
             subdomains,
             distribute_nodes_equally,
+            part,
             out,
         } => {
             let params = SampleParams {
@@ -280,7 +288,7 @@ pub fn run(quiet: bool, command: &ToolCommand) -> Result<()> {
                 subdomains: *subdomains,
                 distribute_nodes_equally: *distribute_nodes_equally,
             };
-            sample_cmd(quiet, input, &params, out)?
+            sample_cmd(quiet, input, &params, part, out)?
         }
         ToolCommand::BenchFiles { dir, key, fine, points } => {
             let b = myomesh_worker::toolbox::bench::run(dir, *key, *fine, *points)
@@ -316,8 +324,22 @@ fn rewrite(quiet: bool, input: &Path, t: Transform, out: &Path, ts: Option<i64>)
     Ok(())
 }
 
-fn sample_cmd(quiet: bool, input: &Path, params: &SampleParams, out: &Path) -> Result<()> {
-    let info = export::write_sampled(input, params, out)
+fn parse_part(s: &str) -> Result<export::PartFile, String> {
+    let (name, path) = s.split_once('=').ok_or_else(|| format!("{s:?}: want NAME=FILE.bin"))?;
+    if name.is_empty() || name.chars().any(|c| c.is_whitespace() || c == '"') {
+        return Err(format!("{s:?}: the part name must be a word"));
+    }
+    Ok(export::PartFile { name: name.into(), path: PathBuf::from(path) })
+}
+
+fn sample_cmd(
+    quiet: bool,
+    input: &Path,
+    params: &SampleParams,
+    parts: &[export::PartFile],
+    out: &Path,
+) -> Result<()> {
+    let info = export::write_sampled_parts(input, params, parts, out)
         .with_context(|| format!("cannot sample {}", input.display()))?;
     if !quiet {
         if info.cells == 0 {

@@ -9,9 +9,8 @@
 //! the Jacobians positive without moving any point.
 
 use super::ToolError;
-use myomesh_proto::fibers::FiberFile;
 use myomesh_proto::volume::{CellGroup, HexOrder, VTK_HEX27_LOCAL, VolumeMesh, min_corner_det};
-use myomesh_proto::vtk::{self, NamedField};
+use myomesh_proto::vtk;
 use std::path::Path;
 
 /// A structured grid of nodes, index (k·ny + j)·nx + i.
@@ -103,67 +102,26 @@ fn direction(
     if n > 0.0 { d.map(|v| v / n) } else { [0.0, 0.0, 1.0] }
 }
 
-/// Largest number of points `to-vtk` writes (ASCII VTK of more is impractical; sample with
-/// strides first).
-pub const MAX_VTK_POINTS: usize = 1 << 25;
-
 /// Writes the fibers of `input` as `.vts` (structured grid of nx × ny × points, point data
-/// `fiber_no` = j·nx + i and `valid`) or `.vtu` (linear hexahedra between neighbouring
+/// `fiber_no` = j·nx + i and `valid`), `.vtu` (linear hexahedra between neighbouring
 /// fibers' points, cells touching invalid fibers left out, cell data `fiber_direction`,
-/// point data as for `.vts`). Returns (points, cells).
+/// point data as for `.vts`) or `.vtp` (one polyline per valid fiber), streamed with bounded
+/// memory ([`super::vtk_stream`]). Returns (points, cells).
 pub fn fibers_to_vtk(input: &Path, output: &Path) -> Result<(usize, usize), ToolError> {
-    let file = FiberFile::read(input)?;
-    let (nx, ny, np) = (file.nx(), file.ny(), file.n_points());
-    let n = nx * ny * np;
-    if n > MAX_VTK_POINTS {
-        return Err(ToolError::Input(format!(
-            "{n} points are too many for an ASCII VTK file (at most {MAX_VTK_POINTS}); \
-             `sample` the file with strides first"
-        )));
-    }
-    let valid: Vec<bool> = file.fibers().map(|(_, f)| !super::is_invalid(f)).collect();
-    let mut nodes = Vec::with_capacity(n);
-    let (mut fiber_no, mut valid_pt) = (Vec::with_capacity(n), Vec::with_capacity(n));
-    for k in 0..np {
-        for j in 0..ny {
-            for i in 0..nx {
-                nodes.push(file.point(i, j, k));
-                fiber_no.push((j * nx + i) as i32);
-                valid_pt.push(i32::from(valid[j * nx + i]));
-            }
-        }
-    }
-    let point_data =
-        [NamedField::ints("fiber_no", &fiber_no), NamedField::ints("valid", &valid_pt)];
-    let io = |e| ToolError::io(output, e);
-    match extension(output).as_str() {
-        "vts" => {
-            vtk::write_structured_grid(output, [nx, ny, np], &nodes, &point_data, &[])
-                .map_err(io)?;
-            Ok((n, (nx - 1).max(1) * (ny - 1).max(1) * (np - 1).max(1)))
-        }
-        "vtu" => {
-            let grid = Grid { dims: [nx, ny, np], nodes: &nodes };
-            let mesh = volume_mesh(grid, HexOrder::Linear, "muscle", &|i, j| !valid[j * nx + i])?;
-            vtk::write_volume_vtu(output, &mesh, &point_data).map_err(io)?;
-            Ok((n, mesh.n_cells()))
-        }
-        other => Err(ToolError::Input(format!(
-            "to-vtk writes .vts or .vtu, not {other:?} ({})",
-            output.display()
-        ))),
-    }
+    super::vtk_stream::to_vtk(input, output)
 }
 
-/// Writes a volume mesh by the output's extension: `.vtu`, `.msh` (Gmsh 4.1) or `.inp`.
+/// Writes a volume mesh by the output's extension: `.vtu`, `.msh` (Gmsh 4.1), `.inp` or
+/// `.xdmf` (with raw binary data files, [`myomesh_proto::xdmf`]).
 pub fn write_mesh(output: &Path, mesh: &VolumeMesh) -> Result<(), ToolError> {
     let io = |e| ToolError::io(output, e);
     match extension(output).as_str() {
         "vtu" => vtk::write_volume_vtu(output, mesh, &[]).map_err(io),
         "msh" => myomesh_proto::msh::write_msh(output, mesh).map_err(io),
         "inp" => myomesh_proto::inp::write_inp(output, mesh).map_err(io),
+        "xdmf" => myomesh_proto::xdmf::write_xdmf(output, mesh).map_err(io),
         other => Err(ToolError::Input(format!(
-            "mesh formats are .vtu, .msh and .inp, not {other:?} ({})",
+            "mesh formats are .vtu, .msh, .inp and .xdmf, not {other:?} ({})",
             output.display()
         ))),
     }
@@ -180,6 +138,15 @@ pub struct SampledInfo {
     pub non_positive: usize,
 }
 
+/// A further part of a sampled mesh: its group name (`tendon_distal`, `fat`, …) and its
+/// structured grid in fiber-file layout — a tendon tube's or the fat layer's `.bin` written
+/// by `layers` (node (i, j, k) = point k of "fiber" (i, j)), or any fiber file.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct PartFile {
+    pub name: String,
+    pub path: std::path::PathBuf,
+}
+
 /// Samples `input` ([`super::sample::sample`]) and writes `output`: `.json` (the
 /// partitioned meshes for an OpenDiHu settings file) or, for one subdomain, a mesh format of
 /// [`write_mesh`].
@@ -188,9 +155,28 @@ pub fn write_sampled(
     params: &super::sample::SampleParams,
     output: &Path,
 ) -> Result<SampledInfo, ToolError> {
+    write_sampled_parts(input, params, &[], output)
+}
+
+/// As [`write_sampled`] for one subdomain, the muscle (group `muscle`) followed by `parts`,
+/// each sampled with the same strides and order and oriented on its own, one group each
+/// (physical groups in `.msh`, `ELSET`s in `.inp`, cell data `group` in `.vtu`/`.xdmf`).
+/// The parts keep their own nodes (the meshes are not merged where they touch).
+pub fn write_sampled_parts(
+    input: &Path,
+    params: &super::sample::SampleParams,
+    parts: &[PartFile],
+    output: &Path,
+) -> Result<SampledInfo, ToolError> {
     let meshes = super::sample::sample(input, params)?;
     let n = meshes.meshes.len();
     if extension(output) == "json" {
+        if !parts.is_empty() {
+            return Err(ToolError::Input(
+                "tendon and fat parts go into .vtu, .msh, .inp or .xdmf, not the partitioned .json"
+                    .into(),
+            ));
+        }
         myomesh_proto::atomic::write_file(output, meshes.to_json().as_bytes())
             .map_err(|e| ToolError::io(output, e))?;
         return Ok(SampledInfo { subdomains: n, dims: [0; 3], cells: 0, non_positive: 0 });
@@ -204,8 +190,20 @@ pub fn write_sampled(
     let m = &meshes.meshes[0];
     let dims = [m.indices[0].len(), m.indices[1].len(), m.indices[2].len()];
     let order = if params.quadratic { HexOrder::Quadratic } else { HexOrder::Linear };
-    let mesh =
+    let mut mesh =
         volume_mesh(Grid { dims, nodes: &m.node_positions }, order, "muscle", &|_, _| false)?;
+    let single = super::sample::SampleParams { subdomains: [1, 1, 1], ..*params };
+    for part in parts {
+        let context = |e: ToolError| {
+            ToolError::Input(format!("part {} ({}): {e}", part.name, part.path.display()))
+        };
+        let p = super::sample::sample(&part.path, &single).map_err(context)?;
+        let pm = &p.meshes[0];
+        let pd = [pm.indices[0].len(), pm.indices[1].len(), pm.indices[2].len()];
+        let grid = Grid { dims: pd, nodes: &pm.node_positions };
+        let part_mesh = volume_mesh(grid, order, &part.name, &|_, _| false).map_err(context)?;
+        mesh.append(part_mesh).map_err(ToolError::Input)?;
+    }
     write_mesh(output, &mesh)?;
     Ok(SampledInfo {
         subdomains: 1,

@@ -38,6 +38,7 @@ pub mod examine;
 pub mod picture;
 pub mod sample;
 pub mod export;
+pub mod vtk_stream;
 pub mod sizes;
 pub mod bench;
 
@@ -167,6 +168,31 @@ impl RandomReader {
                 "{}: a fiber among {first}..{} has a non-finite coordinate",
                 self.path.display(),
                 first + count
+            )));
+        }
+        Ok(())
+    }
+
+    /// Reads points `first..first + count` of fiber `f` (linear index) into `out`.
+    pub fn read_points(
+        &mut self,
+        f: usize,
+        first: usize,
+        count: usize,
+        out: &mut Vec<[f64; 3]>,
+    ) -> Result<(), ToolError> {
+        self.bytes.resize(count * POINT_LEN as usize, 0);
+        let offset =
+            HEADER_LEN as u64 + f as u64 * self.layout.fiber_len() + first as u64 * POINT_LEN;
+        let io_err = |source| FiberError::Io { path: self.path.display().to_string(), source };
+        self.file.seek(SeekFrom::Start(offset)).map_err(io_err)?;
+        self.file.read_exact(&mut self.bytes).map_err(io_err)?;
+        out.clear();
+        out.extend(self.bytes.chunks_exact(POINT_LEN as usize).map(decode_point));
+        if out.iter().any(|p| !p.iter().all(|c| c.is_finite())) {
+            return Err(ToolError::Input(format!(
+                "{}: fiber {f} has a non-finite coordinate",
+                self.path.display()
             )));
         }
         Ok(())

@@ -6,3 +6,4 @@ mod mesh3d;
 mod bad_input;
 mod commands;
 mod guards;
+mod studies;
