@@ -144,13 +144,20 @@ impl VolumeMesh {
         Ok(())
     }
 
-    /// Cells whose smallest corner Jacobian determinant ([`min_corner_det`]) is not positive
-    /// (inverted, degenerate or wrongly ordered). Every writer's output keeps this order, so
-    /// a count of 0 here means every reader computes positive Jacobians.
+    /// Cells whose smallest Jacobian determinant is not positive (inverted, degenerate or
+    /// wrongly ordered): at the 8 corners of the trilinear map ([`min_corner_det`]) for linear
+    /// cells; of the triquadratic map at the 8 corners and the centre
+    /// ([`min_quadratic_det`]) for 27-node cells — where Gmsh evaluates it, and a curved
+    /// sampled grid can fold a quadratic cell's corner that the straight corner edges do
+    /// not show. Every writer's output keeps this order, so a count of 0 here means every
+    /// reader computes positive Jacobians at those points.
     pub fn non_positive_cells(&self) -> usize {
         (0..self.n_cells())
             .filter(|&c| {
-                let det = min_corner_det(&self.points, self.cell(c));
+                let det = match self.order {
+                    HexOrder::Linear => min_corner_det(&self.points, self.cell(c)),
+                    HexOrder::Quadratic => min_quadratic_det(&self.points, self.cell(c)),
+                };
                 det.is_nan() || det <= 0.0
             })
             .count()
@@ -172,6 +179,49 @@ pub fn min_corner_det(points: &[[f64; 3]], cell: &[u32]) -> f64 {
             let sign = if local[d] == 0 { 1.0 } else { -1.0 };
             let (a, b) = (p(c), p(NEXT[c][d]));
             e[d] = [sign * (b[0] - a[0]), sign * (b[1] - a[1]), sign * (b[2] - a[2])];
+        }
+        let cross = [
+            e[0][1] * e[1][2] - e[0][2] * e[1][1],
+            e[0][2] * e[1][0] - e[0][0] * e[1][2],
+            e[0][0] * e[1][1] - e[0][1] * e[1][0],
+        ];
+        min = min.min(cross[0] * e[2][0] + cross[1] * e[2][1] + cross[2] * e[2][2]);
+    }
+    min
+}
+
+/// The smallest Jacobian determinant det(∂x/∂a, ∂x/∂b, ∂x/∂c) of a triquadratic hexahedron
+/// (27 nodes, VTK order) at its 8 corners and its centre, local coordinates t ∈ [0, 1] per
+/// direction. With the 1D Lagrange basis on t = 0, ½, 1 — L₀ = 2(t−½)(t−1), L₁ = −4t(t−1),
+/// L₂ = 2t(t−½) — only the three nodes on the line through the point in direction d count
+/// for ∂x/∂d there, with weights L′(0) = (−3, 4, −1), L′(1) = (1, −4, 3), L′(½) = (−1, 0, 1).
+pub fn min_quadratic_det(points: &[[f64; 3]], cell: &[u32]) -> f64 {
+    let mut at = [[[0usize; 3]; 3]; 3];
+    for (v, l) in VTK_HEX27_LOCAL.iter().enumerate() {
+        at[l[0] as usize][l[1] as usize][l[2] as usize] = v;
+    }
+    let weights = |l: usize| match l {
+        0 => [-3.0, 4.0, -1.0],
+        2 => [1.0, -4.0, 3.0],
+        _ => [-1.0, 0.0, 1.0],
+    };
+    let mut min = f64::INFINITY;
+    let corners = [0usize, 2].into_iter();
+    let points_at = corners
+        .clone()
+        .flat_map(|c| [0usize, 2].into_iter().flat_map(move |b| [0usize, 2].map(|a| [a, b, c])))
+        .chain([[1, 1, 1]]);
+    for l in points_at {
+        let mut e = [[0.0f64; 3]; 3];
+        for (d, ed) in e.iter_mut().enumerate() {
+            for (k, w) in weights(l[d]).into_iter().enumerate() {
+                let mut q = l;
+                q[d] = k;
+                let p = points[cell[at[q[0]][q[1]][q[2]]] as usize];
+                for x in 0..3 {
+                    ed[x] += w * p[x];
+                }
+            }
         }
         let cross = [
             e[0][1] * e[1][2] - e[0][2] * e[1][1],
@@ -213,6 +263,19 @@ mod tests {
             }
             assert_eq!(m.non_positive_cells(), 1);
         }
+    }
+
+    #[test]
+    fn a_bent_quadratic_cell_folds_at_a_corner_its_straight_edges_do_not_show() {
+        let mut m = cube(HexOrder::Quadratic);
+        // Unit cube: ∂x/∂t = 1 per direction, det 1 everywhere.
+        assert!((min_quadratic_det(&m.points, &m.cells) - 1.0).abs() < 1e-12);
+        // Pull the midpoint of edge (0,1) (node 8) far out along −a past corner 0: the
+        // corners are unchanged (min_corner_det stays 1), the quadratic map folds at corner 0.
+        m.points[8][0] = -0.6;
+        assert!(min_corner_det(&m.points, &m.cells) > 0.0);
+        assert!(min_quadratic_det(&m.points, &m.cells) < 0.0);
+        assert_eq!(m.non_positive_cells(), 1);
     }
 
     #[test]
