@@ -38,51 +38,17 @@ async fn sigkill_loses_nothing_acknowledged_and_sigterm_is_graceful() {
     let token_path = data.join("admin.token");
     assert_eq!(std::fs::metadata(&token_path).unwrap().permissions().mode() & 0o777, 0o600);
     let token = std::fs::read_to_string(&token_path).unwrap().trim().to_string();
-    let c = reqwest::Client::new();
-    let s: SurfaceInfo = c
-        .post(format!("{url}/v1/surfaces"))
-        .bearer_auth(&token)
-        .body(tube_stl())
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
-    let job: JobInfo = c
-        .post(format!("{url}/v1/jobs"))
-        .bearer_auth(&token)
-        .json(&json!({"surface": s.id}))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let r = Remote::new(&url, &token);
+    let s: SurfaceInfo = Remote::json(r.post("/v1/surfaces").body(tube_stl())).await;
+    let job: JobInfo = Remote::json(r.post("/v1/jobs").json(&json!({"surface": s.id}))).await;
     // The admin token reaches the worker API too: a pool leases the job and uploads a file.
-    let pool: PoolRegistered = c
-        .post(format!("{url}/v1/worker/pools"))
-        .bearer_auth(&token)
-        .json(&json!({"name": "p", "ranks": 1}))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
-    let lease: Lease = c
-        .post(format!("{url}/v1/worker/pools/{}/lease", pool.pool_id))
-        .bearer_auth(&token)
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let pool: PoolRegistered =
+        Remote::json(r.post("/v1/worker/pools").json(&json!({"name": "p", "ranks": 1}))).await;
+    let lease: Lease =
+        Remote::json(r.post(&format!("/v1/worker/pools/{}/lease", pool.pool_id))).await;
     assert_eq!(lease.job_id, job.id);
-    let put = c
-        .put(format!("{url}/v1/worker/leases/{}/artifacts/f.bin", lease.lease_id))
-        .bearer_auth(&token)
+    let put = r
+        .put(&format!("/v1/worker/leases/{}/artifacts/f.bin", lease.lease_id))
         .header("x-sha256", sha(b"fib"))
         .body("fib")
         .send()
@@ -98,68 +64,29 @@ async fn sigkill_loses_nothing_acknowledged_and_sigterm_is_graceful() {
         token,
         "the admin token is kept"
     );
-    let again: SurfaceInfo = c
-        .get(format!("{url}/v1/surfaces/{}", s.id))
-        .bearer_auth(&token)
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let r = Remote::new(&url, &token);
+    let again: SurfaceInfo = Remote::json(r.get(&format!("/v1/surfaces/{}", s.id))).await;
     assert_eq!(again, s);
-    let info: JobInfo = c
-        .get(format!("{url}/v1/jobs/{}", job.id))
-        .bearer_auth(&token)
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let info: JobInfo = Remote::json(r.get(&format!("/v1/jobs/{}", job.id))).await;
     assert_eq!((info.state, info.artifacts.len()), (JobState::Assigned, 1));
     // The pool re-attaches with its lease and finishes.
-    let hb = c
-        .post(format!("{url}/v1/worker/leases/{}/heartbeat", lease.lease_id))
-        .bearer_auth(&token)
-        .send()
-        .await
-        .unwrap();
+    let lease_path = format!("/v1/worker/leases/{}", lease.lease_id);
+    let hb = r.post(&format!("{lease_path}/heartbeat")).send().await.unwrap();
     assert_eq!(hb.status(), 200);
-    let done = c
-        .post(format!("{url}/v1/worker/leases/{}/complete", lease.lease_id))
-        .bearer_auth(&token)
+    let done = r
+        .post(&format!("{lease_path}/complete"))
         .json(&json!({"artifacts": ["f.bin"]}))
         .send()
         .await
         .unwrap();
     assert_eq!(done.status(), 200);
-    let f = c
-        .get(format!("{url}/v1/jobs/{}/artifacts/f.bin", job.id))
-        .bearer_auth(&token)
-        .send()
-        .await
-        .unwrap();
+    let f = r.get(&format!("/v1/jobs/{}/artifacts/f.bin", job.id)).send().await.unwrap();
     assert_eq!(f.bytes().await.unwrap().as_ref(), b"fib");
 
     // SIGTERM with an SSE stream open on a queued job: the stream ends, the server exits 0.
-    let other: JobInfo = c
-        .post(format!("{url}/v1/jobs"))
-        .bearer_auth(&token)
-        .json(&json!({"surface": s.id}))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
-    let mut sse = c
-        .get(format!("{url}/v1/jobs/{}/events", other.id))
-        .bearer_auth(&token)
-        .send()
-        .await
-        .unwrap()
-        .bytes_stream();
+    let other: JobInfo = Remote::json(r.post("/v1/jobs").json(&json!({"surface": s.id}))).await;
+    let mut sse =
+        r.get(&format!("/v1/jobs/{}/events", other.id)).send().await.unwrap().bytes_stream();
     assert!(sse.next().await.is_some(), "the queued event");
     let status = Command::new("kill").args(["-TERM", &server.id().to_string()]).status().unwrap();
     assert!(status.success());

@@ -260,3 +260,33 @@ pub async fn serve(state: &AppState) -> (SocketAddr, tokio::task::JoinHandle<()>
     });
     (addr, handle)
 }
+
+/// Requests to a server on a real socket as one token's holder.
+pub struct Remote {
+    pub client: reqwest::Client,
+    pub url: String,
+    pub token: String,
+}
+
+impl Remote {
+    pub fn new(url: &str, token: &str) -> Remote {
+        Remote { client: reqwest::Client::new(), url: url.into(), token: token.into() }
+    }
+
+    pub fn get(&self, path: &str) -> reqwest::RequestBuilder {
+        self.client.get(format!("{}{path}", self.url)).bearer_auth(&self.token)
+    }
+
+    pub fn post(&self, path: &str) -> reqwest::RequestBuilder {
+        self.client.post(format!("{}{path}", self.url)).bearer_auth(&self.token)
+    }
+
+    pub fn put(&self, path: &str) -> reqwest::RequestBuilder {
+        self.client.put(format!("{}{path}", self.url)).bearer_auth(&self.token)
+    }
+
+    /// `request` sent, its JSON answer decoded (panics on a transport or decoding error).
+    pub async fn json<T: DeserializeOwned>(request: reqwest::RequestBuilder) -> T {
+        request.send().await.unwrap().json().await.unwrap()
+    }
+}

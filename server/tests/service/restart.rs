@@ -67,23 +67,11 @@ async fn the_real_server_serves_probes_and_openapi() {
     assert!(r.headers().contains_key("x-request-id"));
     let r = client.get(format!("http://{addr}/readyz")).send().await.unwrap();
     assert_eq!(r.status(), 200);
-    let doc: serde_json::Value = client
-        .get(format!("http://{addr}/v1/openapi.json"))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let remote = Remote::new(&format!("http://{addr}"), ALICE);
+    let doc: serde_json::Value = Remote::json(remote.get("/v1/openapi.json")).await;
     assert!(doc["openapi"].as_str().unwrap().starts_with("3."));
     // An upload over the socket.
-    let r = client
-        .post(format!("http://{addr}/v1/surfaces"))
-        .bearer_auth(ALICE)
-        .body(tube_stl())
-        .send()
-        .await
-        .unwrap();
+    let r = remote.post("/v1/surfaces").body(tube_stl()).send().await.unwrap();
     assert_eq!(r.status(), 201);
     h.state.begin_shutdown();
     let r = client.get(format!("http://{addr}/readyz")).send().await;
