@@ -545,7 +545,11 @@ impl Scheduler {
              lease_expires = NULL, pool = NULL WHERE id = ?1",
             params![id, serde_json::to_string(failure).map_err(ApiError::internal)?, t],
         )?;
-        let reason = format!("{:?}: {}: {}", failure.kind, failure.code, failure.message);
+        let kind = match failure.kind {
+            FailureKind::UserError => "user error",
+            FailureKind::SystemError => "system error",
+        };
+        let reason = format!("{kind}: {}: {}", failure.code, failure.message);
         q::append_event(
             tx,
             id,
@@ -585,27 +589,46 @@ impl Scheduler {
         .await
     }
 
+    /// Runs `f` on the job of a live `lease` in one transaction and commits it. A job cancelled
+    /// meanwhile has its lease released instead, and the pool is told to stop.
+    async fn on_live_lease<F>(self: &Arc<Self>, lease: &str, f: F) -> Result<LeaseReply, ApiError>
+    where
+        F: FnOnce(&Scheduler, &Transaction, &JobRow, f64) -> Result<(), ApiError> + Send + 'static,
+    {
+        let lease = lease.to_string();
+        self.run(move |s, conn| {
+            let tx = conn.transaction()?;
+            let t = now();
+            match s.check_lease(&tx, &lease, t)? {
+                Ok(row) => {
+                    f(s, &tx, &row, t)?;
+                    s.commit(tx, &[&row.info.id])?;
+                    Ok(LeaseReply { cancel: false })
+                }
+                Err(job) => {
+                    s.commit(tx, &[&job])?;
+                    Ok(LeaseReply { cancel: true })
+                }
+            }
+        })
+        .await
+    }
+
     /// The job succeeded; every named artifact must have been uploaded.
     pub async fn complete(
         self: &Arc<Self>,
         lease: &str,
         names: Vec<String>,
     ) -> Result<LeaseReply, ApiError> {
-        let lease = lease.to_string();
-        self.run(move |s, conn| {
-            let tx = conn.transaction()?;
-            let t = now();
-            let row = match s.check_lease(&tx, &lease, t)? {
-                Ok(row) => row,
-                Err(job) => {
-                    s.commit(tx, &[&job])?;
-                    return Ok(LeaseReply { cancel: true });
-                }
-            };
+        self.on_live_lease(lease, move |_, tx, row, t| {
             let have: Vec<&str> = row.info.artifacts.iter().map(|a| a.name.as_str()).collect();
-            let missing: Vec<&String> = names.iter().filter(|n| !have.contains(&n.as_str())).collect();
+            let missing: Vec<&str> =
+                names.iter().map(String::as_str).filter(|n| !have.contains(n)).collect();
             if !missing.is_empty() {
-                return Err(ApiError::bad_request(format!("artifacts not uploaded: {missing:?}")));
+                return Err(ApiError::bad_request(format!(
+                    "artifacts not uploaded: {}; upload them (PUT .../artifacts/NAME) before completing",
+                    missing.join(", ")
+                )));
             }
             let id = row.info.id.as_str();
             tx.execute(
@@ -613,9 +636,8 @@ impl Scheduler {
                  lease_expires = NULL, pool = NULL, started_at = COALESCE(started_at, ?2) WHERE id = ?1",
                 params![id, t],
             )?;
-            q::append_event(&tx, id, &EventKind::State { state: JobState::Succeeded, reason: None }, t)?;
-            s.commit(tx, &[id])?;
-            Ok(LeaseReply { cancel: false })
+            q::append_event(tx, id, &EventKind::State { state: JobState::Succeeded, reason: None }, t)?;
+            Ok(())
         })
         .await
     }
@@ -626,29 +648,15 @@ impl Scheduler {
         lease: &str,
         failure: JobFailure,
     ) -> Result<LeaseReply, ApiError> {
-        let lease = lease.to_string();
-        self.run(move |s, conn| {
-            let tx = conn.transaction()?;
-            let t = now();
-            let row = match s.check_lease(&tx, &lease, t)? {
-                Ok(row) => row,
-                Err(job) => {
-                    s.commit(tx, &[&job])?;
-                    return Ok(LeaseReply { cancel: true });
-                }
-            };
-            match failure.kind {
-                FailureKind::UserError => s.finish_failed(&tx, &row.info.id, &failure, t)?,
-                FailureKind::SystemError => {
-                    let why = format!(
-                        "attempt {} failed: {}: {}",
-                        row.info.attempts, failure.code, failure.message
-                    );
-                    s.retry_or_fail(&tx, &row, t, why)?
-                }
+        self.on_live_lease(lease, move |s, tx, row, t| match failure.kind {
+            FailureKind::UserError => s.finish_failed(tx, &row.info.id, &failure, t),
+            FailureKind::SystemError => {
+                let why = format!(
+                    "attempt {} failed: {}: {}",
+                    row.info.attempts, failure.code, failure.message
+                );
+                s.retry_or_fail(tx, row, t, why)
             }
-            s.commit(tx, &[&row.info.id])?;
-            Ok(LeaseReply { cancel: false })
         })
         .await
     }
