@@ -147,8 +147,20 @@ fn launch(runner: &Runner, case: &Case, ranks: usize, dir: &Path) -> Result<(), 
         return Ok(());
     }
     let text = std::fs::read_to_string(&log_path).unwrap_or_default();
-    let last = text.lines().rev().find(|l| !l.trim().is_empty()).unwrap_or("no output");
-    Err(format!("{status}: {}", last.trim()))
+    Err(format!("{status}: {}", reason(&text)))
+}
+
+/// The reason of a failed run from its log: the last `error:` line without the prefixes that
+/// interleaved ranks stack up (mpirun's own banner comes after it), else the last line.
+fn reason(log: &str) -> String {
+    let error = log.lines().rev().find(|l| l.trim_start().starts_with("error:"));
+    let line =
+        error.or_else(|| log.lines().rev().find(|l| !l.trim().is_empty())).unwrap_or("no output");
+    let mut line = line.trim();
+    while let Some(rest) = line.strip_prefix("error:") {
+        line = rest.trim_start();
+    }
+    line.to_string()
 }
 
 /// The figures of a finished run directory (its `quality.json` and file sizes).
@@ -507,6 +519,14 @@ mod tests {
                 .ok_or_else(|| "exit 1: boom".to_string()),
             seconds: 1.0,
         }
+    }
+
+    #[test]
+    fn the_reason_of_a_failure_is_the_last_error_line_of_the_log() {
+        let log =
+            "working\nerror: error: rank 48, level 2: inverted\n-----\n  Exit code: 1\n----\n";
+        assert_eq!(reason(log), "rank 48, level 2: inverted");
+        assert_eq!(reason("a\nlast words\n\n"), "last words");
     }
 
     #[test]

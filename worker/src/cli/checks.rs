@@ -13,8 +13,19 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::SystemTime;
 
 /// Commands whose `--out` is a directory (the others write one file, and its `.json`).
-pub const DIR_OUTPUT: [&str; 8] =
-    ["run", "mesh3d", "fibers", "study", "phantom", "layers", "fiber-study", "demo"];
+pub const DIR_OUTPUT: [&str; 11] = [
+    "run",
+    "mesh3d",
+    "fibers",
+    "study",
+    "phantom",
+    "layers",
+    "fiber-study",
+    "demo",
+    "study-levels",
+    "study-options",
+    "study-sizes",
+];
 
 fn file_output(command: &str) -> bool {
     !DIR_OUTPUT.contains(&command)

@@ -33,7 +33,8 @@ pub enum StudyCommand {
     /// Fig. 1.32: angle variance of the same 31×31 fibers from (ℓ, m) = (0,3), (1,1), (2,0),
     /// each a real parallel run on 8^ℓ ranks; writes levels.csv and levels.svg. Exits
     /// non-zero if a case failed (its row says why).
-    StudyLevels {
+    #[command(name = "study-levels")]
+    Levels {
         #[command(flatten)]
         run: RunnerArgs,
         /// The (ℓ, m) cases as L:M,L:M,…
@@ -42,7 +43,8 @@ pub enum StudyCommand {
     },
     /// Fig. 1.33: N/D boundary conditions × refinement r × gradient g/s at ℓ, m on 8^ℓ ranks,
     /// ranked by angle variance beside the original's numbers; writes options.csv and options.svg.
-    StudyOptions {
+    #[command(name = "study-options")]
+    Options {
         #[command(flatten)]
         run: RunnerArgs,
         #[arg(long, default_value_t = 1)]
@@ -56,7 +58,8 @@ pub enum StudyCommand {
     /// Table 1.2: fibers and file sizes per (ℓ, m) from `sizes`, with the measured sizes of
     /// the real runs in --runs (folders l{ℓ}m{m} written by study-levels); writes sizes.csv
     /// and sizes.svg.
-    StudySizes {
+    #[command(name = "study-sizes")]
+    Sizes {
         /// The (ℓ, m) rows as L:M,L:M,… (default: the seed's Table 1.2).
         #[arg(long, default_value = "0:0,0:1,1:0,0:3,1:1,2:0,0:7,2:7,2:15", value_parser = parse_pairs, value_delimiter = ',')]
         cases: Vec<(usize, usize)>,
@@ -101,20 +104,20 @@ pub fn run(quiet: bool, cmd: &StudyCommand) -> Result<()> {
         }
     };
     match cmd {
-        StudyCommand::StudyLevels { run, cases } => {
+        StudyCommand::Levels { run, cases } => {
             let runner = run.runner()?;
             let results = studies::run_cases(&runner, &studies::level_cases(cases), &run.out, &say);
             let title = "Fig. 1.32: angle variance of 31×31 fibers per (ℓ, m)";
             finish(&run.out, "levels", title, &results)
         }
-        StudyCommand::StudyOptions { run, level, fine, refinements } => {
+        StudyCommand::Options { run, level, fine, refinements } => {
             let runner = run.runner()?;
             let cases = studies::option_cases(*level, *fine, refinements);
             let results = studies::run_cases(&runner, &cases, &run.out, &say);
             let title = format!("Fig. 1.33: options at ℓ = {level}, m = {fine} (best at the top)");
             finish(&run.out, "options", &title, &results)
         }
-        StudyCommand::StudySizes { cases, elements, points, runs, out } => {
+        StudyCommand::Sizes { cases, elements, points, runs, out } => {
             let rows: Vec<_> =
                 cases.iter().map(|&(l, m)| sizes::row(l, m, *elements, *points)).collect();
             std::fs::create_dir_all(out).with_context(|| format!("{}", out.display()))?;

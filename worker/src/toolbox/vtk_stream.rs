@@ -61,14 +61,18 @@ fn validity(r: &mut RandomReader) -> Result<Vec<bool>, ToolError> {
     Ok(valid)
 }
 
-/// Calls `each(k0, levels, points)` for consecutive chunks of levels: `points[(k − k0)·nx·ny
-/// + j·nx + i]` holds point k of fiber (i, j) for k in k0..k0 + levels; with `overlap` the
-/// next chunk starts at the last level of this one (cells need both their levels).
+/// What [`chunks`] calls per chunk: (first level k0, levels, points).
+type ChunkFn<'a> = dyn FnMut(usize, usize, &[[f64; 3]]) -> Result<(), ToolError> + 'a;
+
+/// Calls `each(k0, levels, points)` for consecutive chunks of levels, where
+/// `points[(k − k0)·nx·ny + j·nx + i]` holds point k of fiber (i, j) for k in k0..k0 + levels;
+/// with `overlap` the next chunk starts at the last level of this one (cells need both
+/// their levels).
 fn chunks(
     r: &mut RandomReader,
     chunk_points: usize,
     overlap: bool,
-    each: &mut dyn FnMut(usize, usize, &[[f64; 3]]) -> Result<(), ToolError>,
+    each: &mut ChunkFn<'_>,
 ) -> Result<(), ToolError> {
     let l = r.layout();
     let (nf, np) = (l.nx * l.ny, l.n_points);

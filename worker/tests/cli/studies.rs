@@ -37,6 +37,9 @@ fn study_levels_records_runs_and_failures_and_sizes_reads_them() {
     assert!(svg.starts_with("<svg") && svg.contains("l0m0") && svg.contains("failed"));
     assert!(out.join("l0m0/9x9fibers.bin").is_file() && out.join("l0m0.log").is_file());
 
+    // The folder exists now: a second run into it is allowed (a directory output).
+    let again = worker(&["-q", "study-sizes", "--cases", "0:0", "--out", out.to_str().unwrap()]);
+    assert!(again.status.success(), "{}", stderr(&again));
     let sizes = dir.path("sizes");
     let o = worker(&[
         "-q",
