@@ -9,7 +9,9 @@ python3 -c "import meshio, h5py" 2>/dev/null || python3 -m pip install -q meshio
 python3 -c "import vtk" 2>/dev/null || python3 -m pip install -q vtk
 python3 -c "import gmsh" 2>/dev/null || python3 -m pip install -q gmsh \
   || echo "install-deps: gmsh did not install; the MSH read-back uses meshio only" >&2
-pkgs=(libopenmpi-dev openmpi-bin libclang-dev)
+# The X/GL client libraries are what the vtk and gmsh wheels link against (nothing is drawn:
+# the read-back needs no display); a bare Debian image lacks them.
+pkgs=(libopenmpi-dev openmpi-bin libclang-dev libgl1 libglu1-mesa libxrender1 libxcursor1 libxft2 libxinerama1)
 missing=()
 for p in "${pkgs[@]}"; do
   dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p")

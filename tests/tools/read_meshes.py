@@ -37,11 +37,11 @@ except ImportError as e:  # the test must fail loudly, not skip
 try:
     import vtk
     from vtk.util.numpy_support import vtk_to_numpy
-except ImportError as e:
+except (ImportError, OSError) as e:  # OSError: a shared library of the wheel is missing
     sys.exit(f"the vtk package is missing ({e}): pip install vtk (deploy/install-deps.sh)")
 try:
     import gmsh
-except ImportError as e:  # tolerated: gmsh's wheel does not install everywhere
+except (ImportError, OSError) as e:  # tolerated: gmsh's wheel does not install everywhere
     gmsh = None
     print(f"SKIP gmsh: the gmsh package is missing ({e}); MSH files are read by meshio only",
           file=sys.stderr)
