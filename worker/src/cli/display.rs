@@ -20,7 +20,10 @@ pub static HEARTBEAT_ON: AtomicBool = AtomicBool::new(true);
 struct State {
     /// The stage last reported, its count, and when.
     stage: Option<(Stage, usize, usize)>,
-    last: Instant,
+    /// When a line was last printed: the heartbeat speaks after [`HEARTBEAT`] of silence.
+    /// (Reports that print nothing do not count: on a log, a stage reporting every slice
+    /// would otherwise keep the heartbeat quiet while nothing appears.)
+    printed: Instant,
     /// The stage whose completion line was printed (non-terminal output).
     finished: Option<Stage>,
 }
@@ -39,7 +42,7 @@ pub struct Display {
 impl Display {
     pub fn new(quiet: bool) -> Display {
         let start = Instant::now();
-        let state = Arc::new(Mutex::new(State { stage: None, last: start, finished: None }));
+        let state = Arc::new(Mutex::new(State { stage: None, printed: start, finished: None }));
         let stop = Arc::new(AtomicBool::new(false));
         let tty = std::io::stderr().is_terminal();
         let ticker = (!quiet && HEARTBEAT_ON.load(Ordering::Relaxed)).then(|| {
@@ -56,7 +59,7 @@ fn heartbeat(state: &Mutex<State>, stop: &AtomicBool, start: Instant, tty: bool)
     while !stop.load(Ordering::Relaxed) {
         std::thread::sleep(step);
         let Ok(mut s) = state.lock() else { return };
-        if s.last.elapsed() < HEARTBEAT {
+        if s.printed.elapsed() < HEARTBEAT {
             continue;
         }
         let t = start.elapsed().as_secs_f64();
@@ -74,7 +77,7 @@ fn heartbeat(state: &Mutex<State>, stop: &AtomicBool, start: Instant, tty: bool)
         } else {
             writeln!(err, "{what} at {t:.1} s")
         };
-        s.last = Instant::now();
+        s.printed = Instant::now();
     }
 }
 
@@ -94,7 +97,6 @@ impl Progress for Display {
         }
         let Ok(mut s) = self.state.lock() else { return };
         s.stage = Some((stage, done, total));
-        s.last = Instant::now();
         let t = self.start.elapsed().as_secs_f64();
         let mut err = std::io::stderr().lock();
         if self.tty {
@@ -108,6 +110,13 @@ impl Progress for Display {
         } else if done == total && s.finished != Some(stage) {
             let _ = writeln!(err, "{:>8} done ({done}) at {t:.3} s", stage.name());
             s.finished = Some(stage);
+        } else if done < total && s.printed.elapsed() >= HEARTBEAT {
+            // One line per second at most: a log stays readable, and a stage that reports
+            // often is never silent for longer than that.
+            let _ = writeln!(err, "{:>8} {done}/{total} at {t:.1} s", stage.name());
+        } else {
+            return;
         }
+        s.printed = Instant::now();
     }
 }

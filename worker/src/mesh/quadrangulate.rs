@@ -170,7 +170,7 @@ pub fn quadrangulate(
         return Err(QuadError::TooFewNodes { n });
     }
     validate(ring, map, params)?;
-    let locator = Locator::new(map, params);
+    let locator = Locator::new(map, params, n * n);
     let n_ring = ring.points.len();
     let mut points = Vec::with_capacity(n * n);
     let mut info = MapInfo::default();
@@ -317,7 +317,8 @@ struct Locator<'a> {
 }
 
 impl<'a> Locator<'a> {
-    fn new(map: &'a HarmonicMap, params: &QuadParams) -> Locator<'a> {
+    /// A locator for about `queries` point look-ups.
+    fn new(map: &'a HarmonicMap, params: &QuadParams, queries: usize) -> Locator<'a> {
         let (mut lo, mut hi) = (Point2::new(f64::MAX, f64::MAX), Point2::new(f64::MIN, f64::MIN));
         for t in &map.triangles {
             for &v in t {
@@ -326,9 +327,12 @@ impl<'a> Locator<'a> {
                 hi = Point2::new(hi.x.max(p.x), hi.y.max(p.y));
             }
         }
-        // About one triangle per bucket, buckets roughly square.
+        // About one triangle per bucket, buckets roughly square — but no more than four
+        // buckets per look-up: a slice asks for grid² points, and with many boundary points
+        // (`--points-per-ring 100000`) building p buckets would cost far more than the
+        // look-ups it saves.
         let ext = Vector2::new((hi.x - lo.x).max(1e-300), (hi.y - lo.y).max(1e-300));
-        let nt = map.triangles.len() as f64;
+        let nt = (map.triangles.len() as f64).min(4.0 * queries.max(1) as f64);
         let nx = (nt * ext.x / ext.y).sqrt().ceil().clamp(1.0, 2048.0) as usize;
         let ny = (nt * ext.y / ext.x).sqrt().ceil().clamp(1.0, 2048.0) as usize;
         let cell = Vector2::new(ext.x / nx as f64, ext.y / ny as f64);
@@ -347,8 +351,9 @@ impl<'a> Locator<'a> {
         for pass in 0..2 {
             let mut next = loc.start.clone();
             for (f, t) in map.triangles.iter().enumerate() {
-                let (x0, x1, y0, y1) = loc.cell_range(t);
+                let (_, _, y0, y1) = loc.cell_range(t);
                 for cy in y0..=y1 {
+                    let Some((x0, x1)) = loc.row_span(t, cy) else { continue };
                     for cx in x0..=x1 {
                         let c = cy * nx + cx;
                         if pass == 0 {
@@ -380,6 +385,46 @@ impl<'a> Locator<'a> {
         let (x0, y0) = self.cell_of(lo - Vector2::new(pad, pad));
         let (x1, y1) = self.cell_of(hi + Vector2::new(pad, pad));
         (x0, x1, y0, y1)
+    }
+
+    /// The cells of row `cy` the triangle overlaps (inclusive; padded like [`Self::cell_range`]):
+    /// the x-extent of the triangle clipped to the row's strip — its vertices inside the strip
+    /// and its edges' crossings of the strip's two lines. Bucketing by this instead of the
+    /// bounding box keeps long slivers (a fan's triangles run from the centre to the ring)
+    /// out of the cells they do not touch: with the bounding box, a fan of p triangles filled
+    /// O(p²) bucket entries (`--points-per-ring 100000`: minutes and GBs).
+    fn row_span(&self, t: &[u32; 3], cy: usize) -> Option<(usize, usize)> {
+        let p = t.map(|v| self.map.param[v as usize]);
+        let pad = 1e-9 * self.cell.x.min(self.cell.y);
+        let y_lo =
+            if cy == 0 { f64::NEG_INFINITY } else { self.origin.y + cy as f64 * self.cell.y - pad };
+        let y_hi = if cy + 1 == self.ny {
+            f64::INFINITY
+        } else {
+            self.origin.y + (cy + 1) as f64 * self.cell.y + pad
+        };
+        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        let mut take = |x: f64| {
+            lo = lo.min(x);
+            hi = hi.max(x);
+        };
+        for k in 0..3 {
+            let (a, b) = (p[k], p[(k + 1) % 3]);
+            if (y_lo..=y_hi).contains(&a.y) {
+                take(a.x);
+            }
+            for y in [y_lo, y_hi] {
+                if y.is_finite() && (a.y.min(b.y)..=a.y.max(b.y)).contains(&y) && a.y != b.y {
+                    take(a.x + (y - a.y) / (b.y - a.y) * (b.x - a.x));
+                }
+            }
+        }
+        if !(lo <= hi) {
+            return None;
+        }
+        let (x0, _) = self.cell_of(Point2::new(lo - pad, self.origin.y));
+        let (x1, _) = self.cell_of(Point2::new(hi + pad, self.origin.y));
+        Some((x0, x1))
     }
 
     /// The (clamped) cell containing p.
@@ -705,7 +750,7 @@ mod tests {
                 triangles: map.triangles.clone(),
                 info: map.info,
             };
-            let back = Locator::new(&fwd, &QuadParams::default());
+            let back = Locator::new(&fwd, &QuadParams::default(), fwd.triangles.len());
             let mut worst = 0.0f64;
             for j in 1..n - 1 {
                 for i in 1..n - 1 {
