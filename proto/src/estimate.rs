@@ -51,12 +51,11 @@ pub mod calibration {
     /// `--grid 201 --points-per-ring 800` (1.74 M nodes): 183 MB; `--grid 401
     /// --points-per-ring 1600` (6.9 M): 713 MB; `--slices 20000` (2.4 M): 291 MB → 102–117 B.
     pub const BYTES_PER_MESH_NODE: u64 = 120;
-    /// `--points-per-ring 8000`: 61 MB, `16000`: 189 MB (the slice work grows like p²; two
-    /// slices in flight on two cores); a fit of a·p² + b·slices·p to the two gives a = 0.57,
-    /// b = 52 B.
-    pub const BYTES_PER_RING_POINT_SQUARED: f64 = 0.7;
-    /// Boundary rings and slice bookkeeping per slice and ring point.
-    pub const BYTES_PER_RING_POINT: u64 = 60;
+    /// Boundary rings, the sampled start-point candidates and the slice work, per slice and
+    /// ring point: `--points-per-ring 30000`: 47 MB, `60000`: 89 MB, `100000`: 136 MB over
+    /// 43 slices → 30 B (linear since the point locator buckets by row spans; before, the
+    /// fan's slivers filled p² buckets: 189 MB at 16000, 6.5 GB at 100000).
+    pub const BYTES_PER_RING_POINT: u64 = 32;
     /// Laplace mesh, operator, multigrid hierarchy and potential: `fibers --fibers 9
     /// --refinement 4` (284 k unknowns): 99 MB; `--refinement 6` (941 k): 312 MB;
     /// `--fibers 3 --refinement 10` (4.29 M): 1.40 GB → 310–330 B per unknown.
@@ -73,11 +72,11 @@ pub mod calibration {
     pub const REPORT_BYTES: u64 = 64 << 10;
     /// Seconds per mesh node (`--grid 401`: 14.9 s for 6.9 M nodes).
     pub const SECONDS_PER_MESH_NODE: f64 = 2.5e-6;
-    /// Seconds per slice (`--slices 20000`: 10.3 s) and per slice and p²
-    /// (`--points-per-ring 16000`: 7.8 s over 43 slices, 7e-10 s · p²; `100000`: 529 s,
-    /// 1.2e-9 s · p²: the slice work grows a little faster than p²).
+    /// Seconds per slice (`--slices 20000`: 10.3 s) and per slice and ring point
+    /// (CPU seconds: `--points-per-ring 60000`: 5.9 s, `100000`: 10.7 s over 43 slices →
+    /// 2.3–2.5 µs; was 529 s with the p² locator).
     pub const SECONDS_PER_SLICE: f64 = 4e-4;
-    pub const SECONDS_PER_SLICE_RING_POINT_SQUARED: f64 = 1.2e-9;
+    pub const SECONDS_PER_SLICE_RING_POINT: f64 = 2.5e-6;
     /// Seconds per Laplace unknown (`--refinement 6`: 7.5 s for 941 k; `--fibers 3
     /// --refinement 10`: 48 s for 4.29 M).
     pub const SECONDS_PER_UNKNOWN: f64 = 1.1e-5;
@@ -131,15 +130,14 @@ pub fn with_surface(spec: &JobSpec, triangles: usize) -> Estimate {
 pub fn mesh(m: &MeshSpec) -> (u64, f64) {
     let nodes = mesh_nodes(m);
     let p = m.points_per_ring as f64;
-    let slice_work = (k::BYTES_PER_RING_POINT_SQUARED * p * p) as u64;
-    let rings = m.slices as u64 * m.points_per_ring as u64 * k::BYTES_PER_RING_POINT;
+    let rings = (m.slices as u64)
+        .saturating_mul(m.points_per_ring as u64)
+        .saturating_mul(k::BYTES_PER_RING_POINT);
     let memory = k::BASE_BYTES
         .saturating_add(nodes.saturating_mul(k::BYTES_PER_MESH_NODE))
-        .saturating_add(slice_work)
         .saturating_add(rings);
     let seconds = nodes as f64 * k::SECONDS_PER_MESH_NODE
-        + m.slices as f64
-            * (k::SECONDS_PER_SLICE + k::SECONDS_PER_SLICE_RING_POINT_SQUARED * p * p);
+        + m.slices as f64 * (k::SECONDS_PER_SLICE + k::SECONDS_PER_SLICE_RING_POINT * p);
     (memory, seconds)
 }
 
@@ -159,14 +157,23 @@ fn mesh_job(spec: &JobSpec) -> Estimate {
     let nodes = mesh_nodes(m);
     let mut output = mesh_output(nodes, spec.output.vtk);
     if let Some(l) = &spec.layers {
-        // Each tendon is meshed like the muscle (same grid, slices by its length: at most
-        // as many as the muscle's); the fat mesh has 4·(grid − 1) × (layers + 1) nodes per
+        // Each tendon is meshed with the muscle's grid and slice spacing over its own length
+        // (the heads as two tubes); the fat mesh has 4·(grid − 1) × (layers + 1) nodes per
         // slice. All are held until the report is written.
+        let per_slice = (m.grid as u64).saturating_pow(2);
+        let tendon_nodes = |z: &Option<[f64; 2]>, tubes: u64| {
+            z.and_then(|z| l.tendon_slices(m, z)).map_or(0, |n| {
+                (n as u64).saturating_mul(per_slice).saturating_mul(tubes)
+            })
+        };
         let tendons = [l.distal, l.proximal, l.heads].iter().flatten().count() as u64;
         let heads = u64::from(l.heads.is_some());
         let fat =
             4 * (m.grid as u64).saturating_sub(1) * (l.fat_layers as u64 + 1) * m.slices as u64;
-        let extra = (tendons + heads).saturating_mul(nodes).saturating_add(fat);
+        let extra = tendon_nodes(&l.distal, 1)
+            .saturating_add(tendon_nodes(&l.proximal, 1))
+            .saturating_add(tendon_nodes(&l.heads, 2))
+            .saturating_add(fat);
         memory = memory.saturating_add(extra.saturating_mul(k::BYTES_PER_MESH_NODE));
         output = output.saturating_add(mesh_output(extra, true));
         seconds *= 1.0 + (tendons + heads) as f64;
@@ -272,6 +279,59 @@ pub fn surface(triangles: u64) -> Estimate {
     }
 }
 
+/// A spline fit (`spline`, and `images` after its contours) of `rings` × `points` data points:
+/// the fit's closest-point parametrisation dominates. CPU seconds measured on the biceps:
+/// 100 × 100: 1.71 s, 200 × 200: 6.70 s, 400 × 100: 6.70 s, 100 × 400: 6.63 s → 1.7e-4 s per
+/// data point; peak 11–13 MB.
+pub fn spline(rings: usize, points: usize) -> Estimate {
+    let data = (rings as u64).saturating_mul(points as u64);
+    Estimate {
+        ranks: 1,
+        // The sampled STL (a fixed resolution) and its report.
+        output_bytes: 2 << 20,
+        memory_bytes: k::BASE_BYTES.saturating_add(data.saturating_mul(SPLINE_BYTES_PER_POINT)),
+        seconds: data as f64 * SPLINE_SECONDS_PER_POINT,
+        ..Estimate::default()
+    }
+}
+
+/// Per data point of a spline fit, seconds (see [`spline`]).
+pub const SPLINE_SECONDS_PER_POINT: f64 = 1.7e-4;
+/// Per data point of a spline fit, bytes (the data, parameters and distances; generous).
+pub const SPLINE_BYTES_PER_POINT: u64 = 256;
+
+/// `phantom` with `slices` images: every image is held until written. Measured: 200 slices
+/// 20.7 MB / 0.62 s, 1000 slices 73.9 MB / 3.2 s, 2000 slices 137 MB → 66 kB and 3.2 ms per
+/// slice; PNGs of about 4 kB each.
+pub fn phantom(slices: usize) -> Estimate {
+    let n = slices as u64;
+    Estimate {
+        ranks: 1,
+        output_bytes: n.saturating_mul(8 << 10),
+        memory_bytes: k::BASE_BYTES.saturating_add(n.saturating_mul(70 << 10)),
+        seconds: slices as f64 * 3.2e-3,
+        ..Estimate::default()
+    }
+}
+
+/// `images` on a stack of `slices` PNG files of `stack_bytes` in all, fitted with `points`
+/// per ring (see [`spline`]; `no_spline` builds the tube directly). The decoded images are
+/// held at once: measured 200 slices 25.5 MB with 24 points / 1.07 s, 30 MB with 1000
+/// points / 33 s.
+pub fn images(slices: usize, stack_bytes: u64, points: usize, no_spline: bool) -> Estimate {
+    let fit = if no_spline { Estimate::default() } else { spline(slices, points) };
+    let decoded = (slices as u64).saturating_mul(70 << 10).max(stack_bytes.saturating_mul(16));
+    Estimate {
+        ranks: 1,
+        output_bytes: 2 << 20,
+        memory_bytes: k::BASE_BYTES
+            .saturating_add(decoded)
+            .saturating_add(fit.memory_bytes.saturating_sub(k::BASE_BYTES)),
+        seconds: slices as f64 * 5e-3 + fit.seconds,
+        ..Estimate::default()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -319,9 +379,12 @@ mod tests {
         g401.mesh.grid = 401;
         g401.mesh.points_per_ring = 1600;
         cases.push((g401, 712.8));
-        let mut p16 = JobSpec::new("s");
-        p16.mesh.points_per_ring = 16000;
-        cases.push((p16, 188.5));
+        let mut p60 = JobSpec::new("s");
+        p60.mesh.points_per_ring = 60000;
+        cases.push((p60, 89.3));
+        let mut p100 = JobSpec::new("s");
+        p100.mesh.points_per_ring = 100_000;
+        cases.push((p100, 136.0));
         let mut s20 = JobSpec::new("s");
         s20.mesh.slices = 20000;
         cases.push((s20, 290.6));
@@ -331,6 +394,14 @@ mod tests {
         }
         let s = synth(1000, 1000);
         assert!((0.9..1.4).contains(&(s.memory_bytes as f64 / 192e6)));
+        let p = phantom(1000);
+        assert!((0.9..1.4).contains(&(p.memory_bytes as f64 / 73.9e6)));
+        // Seconds, CPU time of the measured runs (the guide the notes and
+        // MYOMESH_MAX_SECONDS use).
+        for (e, measured) in [(spline(200, 200), 6.7), (images(200, 0, 1000, false), 33.4)] {
+            let ratio = e.seconds / measured;
+            assert!((0.8..1.3).contains(&ratio), "{ratio:.2}× of {measured} s");
+        }
     }
 
     /// The accepted-but-aborting values of issue 9 are priced far above a 24 GiB machine.
@@ -343,9 +414,11 @@ mod tests {
         g.mesh.grid = 2001;
         g.mesh.points_per_ring = 8000;
         assert!(estimate(&g).memory_bytes > 20_000_000_000);
+        // All mesher maxima at once (each alone now fits or is bounded).
         let mut p = JobSpec::new("s");
         p.mesh.points_per_ring = 100_000;
-        assert!(estimate(&p).memory_bytes > 6_500_000_000);
+        p.mesh.slices = 100_000;
+        assert!(estimate(&p).memory_bytes > 100_000_000_000);
     }
 
     #[test]

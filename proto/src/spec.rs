@@ -432,6 +432,18 @@ impl FiberSpec {
     }
 }
 
+impl LayersSpec {
+    /// Slices of a tendon over `z` at the muscle mesh's slice spacing (odd, at least 3: the
+    /// layers builder's count); `None` for a degenerate muscle range.
+    pub fn tendon_slices(&self, mesh: &MeshSpec, z: [f64; 2]) -> Option<usize> {
+        let [m0, m1] = mesh.z_range;
+        let dz = (m1 - m0) / (mesh.slices.max(2) - 1) as f64;
+        let n = ((z[1] - z[0]) / dz).round();
+        (dz.is_finite() && dz > 0.0 && n.is_finite())
+            .then(|| (n.clamp(0.0, 1e15) as usize).max(2) / 2 * 2 + 1)
+    }
+}
+
 impl FiberSpec {
     fn check(&self, c: &mut Checker) {
         let [lo, hi] = self.z_range;
@@ -474,8 +486,40 @@ impl FiberSpec {
             );
         }
         let len = hi - lo;
+        if self.max_steps == 0 {
+            c.fail("fibers.max_steps", self.max_steps, "at least 1");
+        } else if ok
+            && len > 0.0
+            && self.integrator != Integrator::Rk45
+            && self.step.is_finite()
+            && self.step > 0.0
+            && self.step * (self.max_steps as f64) < len
+        {
+            // Fixed steps: max_steps · step is the longest streamline; one shorter than the
+            // fibers' z-extent cannot reach the far end plane, so every fiber would fail after
+            // all the stepping (`--step 1e-9` ran for minutes before).
+            c.fail(
+                "fibers.step",
+                self.step,
+                format!(
+                    "with fibers.max_steps = {} the longest streamline is {:.3e}, shorter than \
+                     the fibers' z-extent {len}; use fibers.step ≥ {:.3e}, raise fibers.max_steps \
+                     to ≥ {:.0}, or fibers.integrator = rk45",
+                    self.max_steps,
+                    self.step * self.max_steps as f64,
+                    1.05 * len / self.max_steps as f64,
+                    (1.05 * len / self.step).ceil()
+                ),
+            );
+        }
         if !(self.element_length.is_finite() && self.element_length > 0.0) {
             c.fail("fibers.element_length", self.element_length, "a positive length");
+        } else if ok && len > 0.0 && self.element_length > len / 2.0 {
+            c.fail(
+                "fibers.element_length",
+                self.element_length,
+                format!("at most half the fibers' z-extent {len} (at least 3 points per fiber)"),
+            );
         } else if ok && len > 0.0 && len / self.element_length > limits::POINTS_PER_FIBER as f64 {
             c.fail(
                 "fibers.element_length",
@@ -506,9 +550,6 @@ impl FiberSpec {
         }
         if self.fine > 64 {
             c.fail("fibers.fine", self.fine, "an integer in [0, 64]");
-        }
-        if self.max_steps == 0 {
-            c.fail("fibers.max_steps", self.max_steps, "at least 1");
         }
         if self.level <= 3 && (2..=64).contains(&self.elements_x) && self.fine <= 64 {
             let derived = self.fibers_with_boundary();
@@ -609,6 +650,10 @@ pub mod limits {
     pub const POINTS_PER_FIBER: usize = 1_000_000;
     /// Largest absolute coordinate / scale accepted.
     pub const COORDINATE: f64 = 1e9;
+    /// Rings of a spline fit: at least its 9 control points along the muscle.
+    pub const SPLINE_RINGS: (usize, usize) = (9, 1000);
+    /// Points per ring of a spline fit: at least its 8 control points around.
+    pub const SPLINE_POINTS: (usize, usize) = (8, 1000);
 }
 
 /// What a reversed or empty range is told.
@@ -803,8 +848,11 @@ impl JobSpec {
             if c.finite("spline.z_range[0]", lo) & c.finite("spline.z_range[1]", hi) && lo >= hi {
                 c.fail("spline.z_range", format!("[{lo}, {hi}]"), BELOW);
             }
-            c.range("spline.rings", sp.rings, (4, 1000));
-            c.range("spline.points", sp.points, (6, 1000));
+            // The fit's control points (9 along the muscle, 8 around for the periodic and
+            // the triple-wrap fit, 9 for the plain one over points + 1 data points) need as
+            // many data points: fewer failed inside the fit.
+            c.range("spline.rings", sp.rings, limits::SPLINE_RINGS);
+            c.range("spline.points", sp.points, limits::SPLINE_POINTS);
         }
         if let Some(l) = &self.layers {
             for (name, r) in [
@@ -817,6 +865,22 @@ impl JobSpec {
                         && lo >= hi
                     {
                         c.fail(name, format!("[{lo}, {hi}]"), BELOW);
+                    } else if let Some(n) = l.tendon_slices(&self.mesh, [lo, hi]) {
+                        // A tendon is sliced at the muscle's spacing.
+                        if n > limits::SLICES.1 {
+                            let [m0, m1] = self.mesh.z_range;
+                            let dz = (m1 - m0) / (self.mesh.slices.max(2) - 1) as f64;
+                            c.fail(
+                                name,
+                                format!("[{lo}, {hi}]"),
+                                format!(
+                                    "at the muscle's slice spacing {dz:.4} this tendon needs {n} \
+                                     slices, more than {}; a tendon at most {:.1} long",
+                                    limits::SLICES.1,
+                                    dz * (limits::SLICES.1 - 1) as f64
+                                ),
+                            );
+                        }
                     }
                 }
             }

@@ -152,7 +152,7 @@ enum Command {
         /// Also run every combination with improvement.
         #[arg(long)]
         with_improve: bool,
-        /// Time every combination this many times and report the fastest run.
+        /// Time every combination this many times and report the fastest run (1 to 1000).
         #[arg(long, default_value_t = 3)]
         repeat: usize,
         /// Output directory for study.csv and study.svg.
@@ -199,10 +199,10 @@ enum Command {
         /// periodic (C² seam), triple-wrap (the seed's trick) or plain (the seed's first fit).
         #[arg(long, default_value = "periodic", value_parser = extra::parse_method)]
         method: myomesh_worker::spline::FitMethod,
-        /// Rings fitted.
+        /// Rings fitted, 9 to 1000 (at least the fit's 9 control points along the muscle).
         #[arg(long, default_value_t = 12)]
         rings: usize,
-        /// Points per ring.
+        /// Points per ring, 8 to 1000 (at least the fit's 8 control points around).
         #[arg(long, default_value_t = 9)]
         points: usize,
         /// Output STL (binary); OUT.json gets the fit report. Its folder is created.
@@ -239,7 +239,7 @@ enum Command {
         /// Position X,Y (mm) of pixel (0, 0).
         #[arg(long, value_parser = parse_vec2, allow_hyphen_values = true, default_value = "0,0")]
         origin: [f64; 2],
-        /// Points per contour ring for the fit.
+        /// Points per contour ring for the fit, 8 to 1000.
         #[arg(long, default_value_t = 24)]
         points: usize,
         /// Build a plain tube from the contours instead of fitting a spline.
@@ -313,7 +313,7 @@ enum Command {
         /// Also print the Laplace solver's scaling table (10⁴ … 10⁶ unknowns, a few seconds).
         #[arg(long)]
         laplace: bool,
-        /// Runs per workload.
+        /// Runs per workload (1 to 1000).
         #[arg(long, default_value_t = 10)]
         repeat: usize,
         /// Also time the serial fiber job with N × N fibers on z 72…220 (RK4 at h = 0.01 and
@@ -650,9 +650,10 @@ fn run(cli: &Cli) -> Result<()> {
             summarize_fibers(cli.quiet, &output);
         }
         Command::Study { mesh, with_improve, repeat, out } => {
+            checks::repeat(*repeat)?;
             let base = mesh.spec(Triangulation::Fan, Domain::Circle2, false);
             checks::job(&base, Path::new("."), Some(out))?;
-            let rows = study::run(&base, *with_improve, (*repeat).max(1), &|line| {
+            let rows = study::run(&base, *with_improve, *repeat, &|line| {
                 if !cli.quiet {
                     eprintln!("{line}");
                 }
@@ -752,13 +753,21 @@ fn run(cli: &Cli) -> Result<()> {
                 loops: *loops,
                 out: out.clone(),
             },
+            &display,
         )?,
         Command::FiberStudy { surface, z_range, fibers, step, out } => {
             extra::fiber_study(surface, *z_range, *fibers, *step, out)?
         }
         Command::Bench { surface, atlas, laplace, repeat, fibers } => {
+            checks::repeat(*repeat)?;
             let spec = JobSpec::new(surface.to_string_lossy());
             checks::job(&spec, Path::new("."), None)?;
+            if let Some(n) = fibers {
+                // The fiber workload's own validator and guard (`bench --fibers 4097` aborted).
+                let mut f = spec.clone();
+                f.fibers = Some(FiberSpec { fibers: *n, ..FiberSpec::default() });
+                checks::job(&f, Path::new("."), None)?;
+            }
             job::load_surface(&spec, Path::new("."))?;
             let mut rows = myomesh_worker::bench::mesher(&spec, *repeat);
             if let Some(a) = atlas {

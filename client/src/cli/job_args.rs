@@ -64,7 +64,8 @@ pub struct JobArgs {
     /// Keep the seed's untouched pull-back of the grid (no untangling of invalid quads).
     #[arg(long, help_heading = "Mesh")]
     pub no_untangle: bool,
-    /// x of the plane that fixes the first ring's start point (default: its centroid).
+    /// x of the plane that fixes the first ring's start point (default: searched for the
+    /// start that suits all slices best).
     #[arg(long, help_heading = "Mesh", allow_hyphen_values = true)]
     pub start_x: Option<f64>,
     /// Slices cut in several loops: error or largest (default error).

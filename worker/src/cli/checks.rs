@@ -31,18 +31,43 @@ pub fn out_path(command: &str, out: &Path) -> Result<()> {
                 out.display()
             )));
         }
-        if let Some(parent) = out.parent().filter(|p| !p.as_os_str().is_empty()) {
-            std::fs::create_dir_all(parent).map_err(|e| {
-                exit::output(format!("cannot create the folder {}: {e}", parent.display()))
-            })?;
-        }
+        let parent = out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+        std::fs::create_dir_all(parent).map_err(|e| {
+            exit::output(format!("--out {}: cannot create the folder {}: {e}", out.display(), parent.display()))
+        })?;
+        writable(out, parent)?;
     } else if out.exists() && !out.is_dir() {
         return Err(exit::input(format!(
             "--out {} is an existing file; name a directory (it is created if missing)",
             out.display()
         )));
+    } else {
+        // Created now, so that a path that cannot be a directory (below a file, on a
+        // read-only file system) is reported before any work; a failed run removes it again
+        // (see [`Snapshot`]).
+        std::fs::create_dir_all(out).map_err(|e| {
+            exit::output(format!("--out {}: cannot create this directory: {e}", out.display()))
+        })?;
+        writable(out, out)?;
     }
     Ok(())
+}
+
+/// Whether a file can be created in `dir` (permissions, a read-only file system): a probe
+/// file is written and removed.
+fn writable(out: &Path, dir: &Path) -> Result<()> {
+    let probe = dir.join(format!(".myomesh-write-test-{}", std::process::id()));
+    match std::fs::write(&probe, b"") {
+        Ok(()) => {
+            let _ = std::fs::remove_file(&probe);
+            Ok(())
+        }
+        Err(e) => Err(exit::output(format!(
+            "--out {}: cannot write into {}: {e}",
+            out.display(),
+            dir.display()
+        ))),
+    }
 }
 
 /// Validates `spec` and refuses it if its estimate does not fit the machine; `base` resolves
@@ -119,6 +144,12 @@ pub fn job(spec: &JobSpec, base: &Path, out: Option<&Path>) -> Result<Estimate> 
         with: &with_points,
     });
     let e = guard::check("the job", spec, &est, &knobs, out)?;
+    note_long(&e);
+    Ok(e)
+}
+
+/// Tells the user before a long job starts what it will take.
+fn note_long(e: &Estimate) {
     if e.seconds > LONG_JOB_SECONDS && !QUIET.load(Ordering::Relaxed) {
         eprintln!(
             "note: this job is estimated to take about {:.0} s and {} of memory (set {} to \
@@ -128,7 +159,41 @@ pub fn job(spec: &JobSpec, base: &Path, out: Option<&Path>) -> Result<Estimate> 
             guard::MAX_SECONDS_VAR
         );
     }
-    Ok(e)
+}
+
+/// Refuses a spline fit of `rings` × `points` that would not fit (memory, or
+/// `MYOMESH_MAX_SECONDS`), and notes a long one.
+pub fn spline(rings: usize, points: usize, out: &Path) -> Result<()> {
+    let est = |&(r, p): &(usize, usize)| estimate::spline(r, p);
+    let any = |_: usize| true;
+    let knobs = [
+        Knob { name: "--rings", value: rings, min: 9, valid: &any, with: &|s: &(usize, usize), v| (v, s.1) },
+        Knob { name: "--points", value: points, min: 8, valid: &any, with: &|s: &(usize, usize), v| (s.0, v) },
+    ];
+    let e = guard::check("the fit", &(rings, points), &est, &knobs, Some(out))?;
+    note_long(&e);
+    Ok(())
+}
+
+/// Refuses a phantom stack that would not fit.
+pub fn phantom(slices: usize, out: &Path) -> Result<()> {
+    let est = |&n: &usize| estimate::phantom(n);
+    let any = |_: usize| true;
+    let knobs = [Knob { name: "--slices", value: slices, min: 2, valid: &any, with: &|_: &usize, v| v }];
+    let e = guard::check("the phantom", &slices, &est, &knobs, Some(out))?;
+    note_long(&e);
+    Ok(())
+}
+
+/// Refuses an image stack (`files`) whose decoding and fit would not fit.
+pub fn images(files: &[PathBuf], points: usize, no_spline: bool, out: &Path) -> Result<()> {
+    let bytes: u64 = files.iter().filter_map(|f| std::fs::metadata(f).ok()).map(|m| m.len()).sum();
+    let est = |&p: &usize| estimate::images(files.len(), bytes, p, no_spline);
+    let any = |_: usize| true;
+    let knobs = [Knob { name: "--points", value: points, min: 8, valid: &any, with: &|_: &usize, v| v }];
+    let e = guard::check("the stack", &points, &est, &knobs, Some(out))?;
+    note_long(&e);
+    Ok(())
 }
 
 /// Jobs estimated to take longer than this get a note before they start, seconds.
@@ -136,6 +201,17 @@ const LONG_JOB_SECONDS: f64 = 30.0;
 
 /// `--quiet`: no notes.
 pub static QUIET: AtomicBool = AtomicBool::new(false);
+
+/// `--repeat` of `study` and `bench`: 1 to [`MAX_REPEAT`] runs.
+pub fn repeat(repeat: usize) -> Result<()> {
+    if (1..=MAX_REPEAT).contains(&repeat) {
+        return Ok(());
+    }
+    Err(exit::input(format!("--repeat {repeat}: an integer in [1, {MAX_REPEAT}] (runs per case)")))
+}
+
+/// The most timing runs per case.
+pub const MAX_REPEAT: usize = 1000;
 
 /// Refuses `synth` sizes that would not fit.
 pub fn synth(around: usize, along: usize, out: &Path) -> Result<()> {
@@ -163,6 +239,22 @@ pub fn synth(around: usize, along: usize, out: &Path) -> Result<()> {
         },
     ];
     guard::check("the surface", &(around, along), &est, &knobs, Some(out))?;
+    Ok(())
+}
+
+/// Refuses a fiber-file tool whose output or memory would not fit: `estimate` prices the
+/// value `value` of the one option `flag` (smallest sensible value `min`); the input's layout
+/// comes from its header (an unreadable header is left to the tool, which says why).
+pub fn tool(
+    flag: &str,
+    value: usize,
+    min: usize,
+    estimate: &dyn Fn(&usize) -> Estimate,
+    out: Option<&Path>,
+) -> Result<()> {
+    let any = |_: usize| true;
+    let knobs = [Knob { name: flag, value, min, valid: &any, with: &|_: &usize, v| v }];
+    guard::check(&format!("{flag} {value}"), &value, estimate, &knobs, out)?;
     Ok(())
 }
 

@@ -20,6 +20,8 @@ use myomesh_worker::fiber_pipeline::FiberError;
 use myomesh_worker::guard::Refusal;
 use myomesh_worker::job::JobError;
 use myomesh_worker::pipeline::MeshError;
+use myomesh_worker::spline::SplineError;
+use myomesh_worker::toolbox::ToolError;
 use std::fmt;
 use std::process::ExitCode;
 
@@ -96,6 +98,15 @@ pub fn classify(e: &anyhow::Error) -> Code {
         if let Some(f) = cause.downcast_ref::<FiberError>() {
             return fiber_code(f);
         }
+        if let Some(t) = cause.downcast_ref::<ToolError>() {
+            return tool_code(t);
+        }
+        if let Some(f) = cause.downcast_ref::<myomesh_proto::fibers::FiberError>() {
+            return fiber_file_code(f);
+        }
+        if let Some(s) = cause.downcast_ref::<SplineError>() {
+            return spline_code(s);
+        }
         if cause.is::<Refusal>()
             || cause.is::<SpecError>()
             || cause.is::<myomesh_proto::stl::StlError>()
@@ -117,7 +128,37 @@ fn job_code(e: &JobError) -> Code {
         JobError::Mesh(m) => mesh_code(m),
         JobError::Fibers(f) => fiber_code(f),
         JobError::Write { .. } => Code::Output,
-        JobError::Spline(_) | JobError::Layers(_) => Code::Internal,
+        JobError::Spline(s) => spline_code(s),
+        JobError::Layers(_) => Code::Internal,
+        _ => Code::Input,
+    }
+}
+
+/// A fiber-file tool: a malformed or unsuitable input is bad input, a failed write an output
+/// error.
+fn tool_code(e: &ToolError) -> Code {
+    match e {
+        ToolError::Fiber(f) => fiber_file_code(f),
+        ToolError::Io { .. } => Code::Output,
+        ToolError::Input(_) => Code::Input,
+    }
+}
+
+/// A fiber file that cannot be read is bad input (missing, truncated, not a fiber file); one
+/// that cannot be written is an output error.
+fn fiber_file_code(e: &myomesh_proto::fibers::FiberError) -> Code {
+    use myomesh_proto::fibers::FiberError as F;
+    match e {
+        F::Io { source, .. } if source.kind() != std::io::ErrorKind::NotFound => Code::Output,
+        _ => Code::Input,
+    }
+}
+
+/// A spline fit: options or a surface that do not suit the fit are bad input; a singular
+/// system is a solver failure.
+fn spline_code(e: &SplineError) -> Code {
+    match e {
+        SplineError::Singular { .. } => Code::Internal,
         _ => Code::Input,
     }
 }

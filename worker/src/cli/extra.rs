@@ -116,6 +116,7 @@ pub fn spline_cmd(
         ..Default::default()
     });
     spec.validate()?;
+    checks::spline(rings, points, out)?;
     let surface = load(input)?;
     let params = SplineParams { method, rings, points, ..SplineParams::default() };
     let (s, report) = spline::fit_surface(&surface, z, &params)?;
@@ -141,6 +142,7 @@ pub fn phantom_cmd(quiet: bool, shape: &str, slices: usize, out: &Path) -> Resul
     if !(2..=2000).contains(&slices) {
         return Err(exit::input(format!("--slices {slices}: an integer in [2, 2000]")));
     }
+    checks::phantom(slices, out)?;
     let params = imaging::PhantomParams { slices, ..imaging::PhantomParams::default() };
     let (images, stack) = imaging::phantom_stack(&s, &params)?;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
@@ -185,18 +187,29 @@ pub fn images_cmd(
     out: &Path,
 ) -> Result<()> {
     let start = Instant::now();
-    if !(6..=1000).contains(&points) {
-        return Err(exit::input(format!("--points {points}: an integer in [6, 1000]")));
-    }
-    if !(pixel_size.is_finite() && pixel_size > 0.0) {
-        return Err(exit::input(format!("--pixel-size {pixel_size}: a positive length in mm")));
-    }
-    if !(slice_thickness.is_finite() && slice_thickness > 0.0) {
+    let (lo, hi) = myomesh_proto::spec::limits::SPLINE_POINTS;
+    if !(lo..=hi).contains(&points) {
         return Err(exit::input(format!(
-            "--slice-thickness {slice_thickness}: a positive length in mm"
+            "--points {points}: an integer in [{lo}, {hi}] (the spline fit has {lo} control \
+             points around)"
         )));
     }
+    let max = myomesh_proto::spec::limits::COORDINATE;
+    for (flag, v, positive) in [
+        ("--pixel-size", pixel_size, true),
+        ("--slice-thickness", slice_thickness, true),
+        ("--z0", z0, false),
+        ("--origin (x)", origin[0], false),
+        ("--origin (y)", origin[1], false),
+    ] {
+        if !(v.is_finite() && v.abs() <= max && (!positive || v > 0.0)) {
+            let what = if positive { "a positive length in mm" } else { "a position in mm" };
+            let v = if v.is_finite() && v.abs() >= max { format!("{v:e}") } else { v.to_string() };
+            return Err(exit::input(format!("{flag} {v}: {what}, finite, magnitude ≤ 1e9")));
+        }
+    }
     let files = imaging::list_stack(&[stack_dir.to_path_buf()])?;
+    checks::images(&files, points, no_spline, out)?;
     let images = imaging::read_stack(&files)?;
     let params = imaging::StackParams {
         pixel_size,
@@ -268,7 +281,11 @@ fn layer_report(
 }
 
 /// `layers`: the muscle belly, tendon meshes conforming to it, and the fat layer around it.
-pub fn layers_cmd(quiet: bool, a: &LayersArgs) -> Result<()> {
+pub fn layers_cmd(
+    quiet: bool,
+    a: &LayersArgs,
+    progress: &dyn myomesh_worker::progress::Progress,
+) -> Result<()> {
     let start = Instant::now();
     let ls = myomesh_proto::spec::LayersSpec {
         distal: a.distal.map(|z| [z.0, z.1]),
@@ -299,7 +316,7 @@ pub fn layers_cmd(quiet: bool, a: &LayersArgs) -> Result<()> {
         &surface,
         &spec(a.muscle_z, a.slices, true),
         &pipeline::MeshParams::default(),
-        &Silent,
+        progress,
     )?;
     let ts = output::timestamp(None);
     let mut report = LayersReport::default();

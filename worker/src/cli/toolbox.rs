@@ -13,6 +13,9 @@ use myomesh_worker::toolbox::transform::{Transform, resample, transform};
 use myomesh_worker::toolbox::{refine, sizes};
 use std::path::{Path, PathBuf};
 
+use super::{checks, exit};
+use myomesh_proto::estimate::Estimate;
+
 #[derive(Subcommand, Debug)]
 pub enum ToolCommand {
     /// Interpolate M fine fibers between neighbouring key fibers: N×N → ((N−1)(M+1)+1)²,
@@ -200,6 +203,23 @@ pub fn run(quiet: bool, command: &ToolCommand) -> Result<()> {
     };
     match command {
         ToolCommand::Refine { input, fine, out, timestamp: t } => {
+            if let Some(l) = layout(input) {
+                // Streamed: two rows of key fibers and one row of output fibers at a time
+                // (`--fine 15` on 9 × 9: 22 MB peak, the binary's own size).
+                let est = |&m: &usize| {
+                    let nx = (l.nx.max(1) as u64 - 1).saturating_mul(m as u64 + 1) + 1;
+                    let ny = (l.ny.max(1) as u64 - 1).saturating_mul(m as u64 + 1) + 1;
+                    let fiber = l.n_points as u64 * 24;
+                    Estimate {
+                        output_bytes: nx.saturating_mul(ny).saturating_mul(fiber),
+                        memory_bytes: BASE_BYTES.saturating_add(
+                            (2 * l.nx as u64).saturating_add(nx).saturating_mul(fiber),
+                        ),
+                        ..Estimate::default()
+                    }
+                };
+                checks::tool("--fine", *fine, 0, &est, Some(out))?;
+            }
             let start = std::time::Instant::now();
             let info = refine::refine(input, *fine, out, timestamp(*t))
                 .with_context(|| format!("cannot refine {}", input.display()))?;
@@ -216,6 +236,12 @@ pub fn run(quiet: bool, command: &ToolCommand) -> Result<()> {
             ));
         }
         ToolCommand::Examine { input, json, pictures, no_pictures, png_size } => {
+            if !(PNG_SIZES.0..=PNG_SIZES.1).contains(png_size) {
+                return Err(exit::input(format!(
+                    "--png-size {png_size}: an integer in [{}, {}] (pixels of the longer side)",
+                    PNG_SIZES.0, PNG_SIZES.1
+                )));
+            }
             let dir = input.parent().map_or(PathBuf::from("."), |p| {
                 if p.as_os_str().is_empty() { PathBuf::from(".") } else { p.to_path_buf() }
             });
@@ -240,6 +266,21 @@ pub fn run(quiet: bool, command: &ToolCommand) -> Result<()> {
             say(format!("wrote {} ({points} points, {cells} cells)", out.display()));
         }
         ToolCommand::Resample { input, points, z_range, out, timestamp: t } => {
+            if *points < 2 {
+                return Err(exit::input(format!("--points {points}: at least 2 points per fiber")));
+            }
+            if let Some(l) = layout(input) {
+                // One fiber in and out at a time: measured 56 B per output point
+                // (`--points 1000000`: 78 MB peak).
+                let est = |&p: &usize| Estimate {
+                    output_bytes: (l.nx as u64 * l.ny as u64).saturating_mul(p as u64 * 24),
+                    memory_bytes: BASE_BYTES
+                        .saturating_add((p as u64).saturating_mul(RESAMPLE_BYTES_PER_POINT))
+                        .saturating_add(l.n_points as u64 * 24),
+                    ..Estimate::default()
+                };
+                checks::tool("--points", *points, 2, &est, Some(out))?;
+            }
             let w = resample(input, *points, *z_range, out, timestamp(*t))
                 .with_context(|| format!("cannot resample {}", input.display()))?;
             say(format!(
@@ -252,9 +293,21 @@ pub fn run(quiet: bool, command: &ToolCommand) -> Result<()> {
             ));
         }
         ToolCommand::Translate { input, by, out, timestamp: t } => {
+            if let Some((k, v)) = by.iter().enumerate().find(|(_, v)| !(v.is_finite() && v.abs() <= 1e9)) {
+                let axis = ["x", "y", "z"][k];
+                return Err(exit::input(format!(
+                    "--by ({axis}) {v}: a finite number with magnitude ≤ 1e9"
+                )));
+            }
             rewrite(quiet, input, Transform::Translate(*by), out, *t)?
         }
         ToolCommand::Scale { input, factor, out, timestamp: t } => {
+            if !(factor.is_finite() && *factor != 0.0 && factor.abs() <= 1e9) {
+                return Err(exit::input(format!(
+                    "--factor {factor}: a finite, nonzero factor with magnitude ≤ 1e9 (0 would \
+                     collapse every fiber to the origin, which the format reads as invalid)"
+                )));
+            }
             rewrite(quiet, input, Transform::Scale(*factor), out, *t)?
         }
         ToolCommand::ReverseX { input, out, timestamp: t } => {
@@ -283,6 +336,21 @@ pub fn run(quiet: bool, command: &ToolCommand) -> Result<()> {
             sample_cmd(quiet, input, &params, out)?
         }
         ToolCommand::BenchFiles { dir, key, fine, points } => {
+            std::fs::create_dir_all(dir)
+                .map_err(|e| exit::output(format!("--dir {}: cannot create it: {e}", dir.display())))?;
+            // Writes the key file and the refined one, then deletes both.
+            let est = |&m: &usize| {
+                let k = *key as u64;
+                let n = k.saturating_sub(1).saturating_mul(m as u64 + 1) + 1;
+                let fiber = *points as u64 * 24;
+                Estimate {
+                    output_bytes: (k * k + n.saturating_mul(n)).saturating_mul(fiber),
+                    memory_bytes: BASE_BYTES
+                        .saturating_add((2 * k).saturating_add(n).saturating_mul(fiber)),
+                    ..Estimate::default()
+                }
+            };
+            checks::tool("--fine", *fine, 0, &est, Some(dir))?;
             let b = myomesh_worker::toolbox::bench::run(dir, *key, *fine, *points)
                 .with_context(|| format!("bench-files in {} failed", dir.display()))?;
             println!("{}", myomesh_worker::toolbox::bench::table(&b));
@@ -298,6 +366,21 @@ pub fn run(quiet: bool, command: &ToolCommand) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// `examine --png-size`: smallest and largest side in pixels (16384² RGBA is 1 GiB).
+const PNG_SIZES: (usize, usize) = (16, 16384);
+
+/// The resident size of the binary before a tool's buffers.
+const BASE_BYTES: u64 = 24 << 20;
+
+/// `resample`: memory per output point (measured 56 B at `--points 1000000`).
+const RESAMPLE_BYTES_PER_POINT: u64 = 64;
+
+/// The layout of a fiber file from its header; `None` if it cannot be read (the tool then
+/// says why).
+fn layout(input: &Path) -> Option<myomesh_proto::fibers::FiberLayout> {
+    myomesh_proto::fibers::FiberReader::open(input).ok().map(|r| r.layout())
 }
 
 fn rewrite(quiet: bool, input: &Path, t: Transform, out: &Path, ts: Option<i64>) -> Result<()> {

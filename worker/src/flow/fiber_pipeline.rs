@@ -377,6 +377,7 @@ fn key_fibers(
         },
         adaptive: trace::AdaptiveParams::for_element_length(spec.element_length),
         step: spec.step,
+        max_steps: spec.max_steps,
         planes: Some(EndPlanes { z_bottom: zb, z_top: zt }),
         seed_grid: Some((inner, inner)),
         ..TraceParams::default()

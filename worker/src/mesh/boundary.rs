@@ -56,7 +56,9 @@ pub const START_CANDIDATES: usize = 200;
 pub enum BoundaryError {
     #[error(
         "slice {index} at z = {z}: the start plane x = {x} does not cut the ring \
-         (x ∈ [{min}, {max}]); choose mesh.start_x inside that range"
+         (x ∈ [{}, {}]); choose mesh.start_x inside that range",
+        *min as f32,
+        *max as f32
     )]
     StartPlaneMisses { index: usize, z: f64, x: f64, min: f64, max: f64 },
     #[error("need at least 3 boundary points per ring, got {0}")]

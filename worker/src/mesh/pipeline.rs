@@ -55,8 +55,10 @@ pub enum MeshError {
     #[error(transparent)]
     Spec(#[from] myomesh_proto::spec::SpecError),
     #[error(
-        "the z-range [{bottom}, {top}] is not inside the surface, which spans z ∈ [{min}, {max}]; \
-         choose a range inside it"
+        "the z-range [{bottom}, {top}] is not inside the surface, which spans z ∈ [{}, {}]; \
+         choose a range inside it",
+        *min as f32,
+        *max as f32
     )]
     ZRangeOutside { bottom: f64, top: f64, min: f64, max: f64 },
     #[error(transparent)]

@@ -211,7 +211,9 @@ pub enum SplineError {
     Param { field: &'static str, value: f64, allowed: &'static str },
     #[error(
         "the z-range [{bottom}, {top}] is not an increasing range inside the surface, which \
-         spans z ∈ [{min}, {max}]"
+         spans z ∈ [{}, {}]",
+        *min as f32,
+        *max as f32
     )]
     ZRange { bottom: f64, top: f64, min: f64, max: f64 },
     #[error("need at least 2 rings to fit a tube, got {0}")]

@@ -56,9 +56,9 @@ fn mesh_sizes_at_their_maxima_are_refused_under_a_limit() {
     let out = dir.path("o");
     let s = biceps();
     let limit = [("MYOMESH_MAX_MEMORY", "2G")];
-    let cases: [&[&str]; 4] = [
+    // (`--points-per-ring 100000` alone fits now: 136 MB; its time is what a limit refuses.)
+    let cases: [&[&str]; 3] = [
         &["mesh3d", "--grid", "2001", "--points-per-ring", "8000"],
-        &["mesh3d", "--points-per-ring", "100000"],
         &["mesh3d", "--slices", "100000", "--grid", "51", "--points-per-ring", "200"],
         &["fibers", "--z-range", "72:220", "--refinement", "16"],
     ];
