@@ -274,7 +274,12 @@ pub fn parallel(
             };
             if !r.status.success() {
                 let err = String::from_utf8_lossy(&r.stderr);
-                let last = err.lines().rev().find(|l| !l.trim().is_empty()).unwrap_or("");
+                // The ranks' own message (naming rank, level and stage), not mpirun's trailer.
+                let last = err
+                    .lines()
+                    .find(|l| l.trim_start().starts_with("error"))
+                    .or_else(|| err.lines().rev().find(|l| l.chars().any(char::is_alphanumeric)))
+                    .unwrap_or("");
                 note = format!("failed: {}", last.trim());
                 break;
             }
