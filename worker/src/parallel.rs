@@ -25,6 +25,7 @@
 
 pub mod border;
 pub mod level;
+pub mod solve;
 pub mod streams;
 pub mod write;
 
@@ -49,6 +50,7 @@ pub(crate) mod tags {
     pub const LATERAL_Y: u16 = 14;
     pub const SEEDS: u16 = 15;
     pub const BORDERS: u16 = 16;
+    pub const SOLVE: u16 = 17;
 }
 
 /// Where this rank's subdomain sits at one level.

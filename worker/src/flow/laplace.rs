@@ -35,6 +35,7 @@ mod shape;
 mod stencil;
 mod q2op;
 mod multigrid;
+pub mod block;
 #[cfg(test)]
 mod tests;
 

@@ -3,6 +3,7 @@
 //! subdomains, hand every rank its subdomain with ghost layers, then trace ([`super::streams`]).
 
 use super::border::{self, Border};
+use super::solve;
 use super::streams::{self, Local};
 use super::{Context, Counts, LevelReport, Place, checkpoint, tags};
 use crate::boundary::{self, BoundaryParams, BoundaryRing};
@@ -96,29 +97,45 @@ pub fn run_level(
     }
     lap("mesh", &mut t);
 
-    // 03: the global mesh on rank 0, one Laplace solve.
+    // 03 + 04: one Laplace solve for all subdomains, every rank's subdomain with ghost layers.
     if root {
         progress.report(Stage::Laplace, 0, 1);
     }
-    let global = gather_mesh(comm, place, &sub);
-    let solved = match &global {
-        Some(m) => {
-            check_global(ctx, place, sub.nx, sub.nz, m).and_then(|_| solve(ctx, m)).map(Some)
+    let (local, info) = if solve::gathered() {
+        let global = gather_mesh(comm, place, &sub);
+        let solved = match &global {
+            Some(m) => {
+                check_global(ctx, place, sub.nx, sub.nz, m).and_then(|_| solve(ctx, m)).map(Some)
+            }
+            None => Ok(None),
+        };
+        let solved =
+            solved.and_then(|p| ctx.injected(place.rank, place.level, "laplace").map(|_| p));
+        let potential = checkpoint(comm, progress, lv, "laplace", solved)?;
+        dump(place, &sub, potential.as_ref());
+        let info = potential.as_ref().map(|p| p.info).unwrap_or_default();
+        if root {
+            progress.report(Stage::Laplace, 1, 1);
         }
-        None => Ok(None),
+        lap("laplace", &mut t);
+        let local = distribute(ctx, comm, place, &sub, potential.as_ref());
+        (checkpoint(comm, progress, lv, "ghost layers", local)?, info)
+    } else {
+        let setup = solve_setup(ctx, comm, place, &sub)
+            .and_then(|s| ctx.injected(place.rank, place.level, "laplace").map(|_| s));
+        let solver = checkpoint(comm, progress, lv, "laplace", setup)?;
+        let solved = solver.solve(comm);
+        let (values, info) = checkpoint(comm, progress, lv, "laplace", solved)?;
+        if root {
+            progress.report(Stage::Laplace, 1, 1);
+        }
+        lap("laplace", &mut t);
+        let (potential, offset) = solver.ghosts(comm, &values, ghost(ctx, sub.nx), info);
+        let own = Potential { mesh: solver.mesh().clone(), values, ..potential.clone() };
+        dump(place, &sub, (comm.size() == 1).then_some(&own));
+        dump_block(place, &own);
+        (Local { potential, offset }, info)
     };
-    let solved = solved.and_then(|p| ctx.injected(place.rank, place.level, "laplace").map(|_| p));
-    let potential = checkpoint(comm, progress, lv, "laplace", solved)?;
-    dump(place, &sub, potential.as_ref());
-    let info = potential.as_ref().map(|p| p.info).unwrap_or_default();
-    if root {
-        progress.report(Stage::Laplace, 1, 1);
-    }
-    lap("laplace", &mut t);
-
-    // 04: every rank's subdomain with ghost layers.
-    let local = distribute(ctx, comm, place, &sub, potential.as_ref());
-    let local = checkpoint(comm, progress, lv, "ghost layers", local)?;
     lap("ghost layers", &mut t);
 
     // 05–10: streamlines, sampling, borders, repairs.
@@ -500,6 +517,31 @@ fn laplace_params(ctx: &Context) -> LaplaceParams {
 
 fn solve(ctx: &Context, mesh: &HexMesh) -> Result<Potential, String> {
     laplace::solve(mesh, &laplace_params(ctx)).map_err(|e| e.to_string())
+}
+
+/// Step 03 distributed ([`solve`]): this rank's block of the refined level mesh and the
+/// solver's setup. Collective.
+fn solve_setup(
+    ctx: &Context,
+    comm: &dyn Comm,
+    place: Place,
+    sub: &HexMesh,
+) -> Result<solve::LevelSolver, String> {
+    let r = ctx.spec.refinement.max(1);
+    let layout = solve::Layout {
+        level: place.level,
+        e: [sub.nx - 1, sub.ny - 1, sub.nz - 1].map(|e| e * r),
+    };
+    let params = solve::SolveParams { laplace: laplace_params(ctx), ..Default::default() };
+    solve::setup(comm, layout, laplace::refine(sub, r), &params)
+}
+
+/// Test hook (see [`dump`]): every rank's block of the distributed potential,
+/// `level{l}_rank{r}_potential.f64`.
+fn dump_block(place: Place, own: &Potential) {
+    let Ok(dir) = std::env::var("MYOMESH_PARALLEL_DUMP") else { return };
+    let name = format!("level{}_rank{}_potential.f64", place.level, place.rank);
+    let _ = std::fs::write(std::path::Path::new(&dir).join(name), f64s_to_bytes(&own.values));
 }
 
 /// Ghost layer width in refined elements: half a subdomain towards every lateral neighbour

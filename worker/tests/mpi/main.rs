@@ -5,3 +5,4 @@
 mod support;
 mod comm;
 mod parallel;
+mod laplace;

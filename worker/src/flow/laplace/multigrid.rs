@@ -30,6 +30,8 @@ pub(super) enum FixedSet {
     AllBoundary,
     /// Only node (0, 0, 0): the pin that makes the pure Neumann problem definite.
     Corner,
+    /// Chosen faces and/or the corner (a block's local problem in the distributed solve).
+    Faces(super::block::FixedFaces),
 }
 
 impl FixedSet {
@@ -45,6 +47,12 @@ impl FixedSet {
                             i == 0 || j == 0 || k == 0 || i + 1 == nx || j + 1 == ny || k + 1 == nz
                         }
                         FixedSet::Corner => i == 0 && j == 0 && k == 0,
+                        FixedSet::Faces(f) => {
+                            let on =
+                                [i == 0, i + 1 == nx, j == 0, j + 1 == ny, k == 0, k + 1 == nz];
+                            (f.corner && i == 0 && j == 0 && k == 0)
+                                || on.iter().zip(&f.faces).any(|(&o, &w)| o && w)
+                        }
                     };
                 }
             }

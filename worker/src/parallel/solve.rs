@@ -1,0 +1,636 @@
+//! Step 03 distributed: one Laplace solve of the level's global mesh on all its ranks, each
+//! rank holding the (refined) block of its own subdomain, and the ghost layers of the solution
+//! exchanged between neighbours (step 04) instead of gathered on and sent from rank 0.
+//!
+//! The method is the two-level overlapping additive Schwarz preconditioner of Smith, Bjørstad
+//! and Gropp (*Domain Decomposition*, 1996, §1.3 and Ch. 5; Toselli–Widlund 2005, Ch. 3) inside
+//! conjugate gradients (Saad, Alg. 9.1):
+//! * **Data.** The level's refined grid has G = R·e + 1 nodes per direction (R = 2^ℓ subdomains,
+//!   e refined elements per subdomain). Rank s holds the closed box B_s of its subdomain's nodes;
+//!   neighbouring boxes share their interface nodes (faces, edges, corners: up to 26
+//!   neighbours), and every vector is stored *consistently* (equal values on every copy).
+//! * **Operator.** Rank s assembles K_s, the sum of the element matrices of its own elements
+//!   (Q1 stencil or Q2 element matrices of [`crate::laplace::block`]); A·x = Σ_s K_s x_s, so a
+//!   product is a local product plus one interface sum with the neighbours. Every sum over
+//!   the copies of a node adds the ranks' parts in rank order, so all copies agree bitwise.
+//! * **Boundary conditions** as in the serial solver: Dirichlet 0/1 on the bottom and top faces
+//!   (Eq. 1.10) eliminated symmetrically, or the Neumann fluxes ∓1/A (Eq. 1.9) with the global
+//!   node (0, 0, 0) pinned and the nodal mean subtracted afterwards; the face areas A are sums
+//!   over the ranks of the bottom and top subdomains.
+//! * **Preconditioner** M⁻¹ = Σ_s R_sᵀ V_s R_s + P V_0 Pᵀ: V_s is one multigrid V-cycle of the
+//!   serial solver on B_s grown by an overlap of δ elements into the neighbours (zero on the
+//!   artificial faces), V_0 a V-cycle on a coarse grid of every c-th node of the global grid,
+//!   shared by all ranks, with trilinear interpolation P. Both parts are symmetric positive
+//!   definite, so CG applies; the coarse part carries the global coupling, so the iteration
+//!   count does not grow with the number of subdomains (Smith et al. Thm. 5.1: κ ≲ 1 + H/δ).
+//! * **Dot products** are sums over the nodes each rank owns (every node has one owner), reduced
+//!   over all ranks; the stopping test ‖r‖ ≤ rel_tol·‖b‖ is the serial solver's.
+//! * **Warm start**: p linear in z between the bottom and top faces (for Neumann the flux 1/A
+//!   through a prism), a close guess for a muscle-shaped domain.
+//! * **Ghost layers**: every rank receives the positions and values of its block grown by the
+//!   ghost width from the ranks holding them.
+
+use super::{Place, tags};
+use crate::comm::{Comm, ReduceOp, bytes_to_f64s, f64s_to_bytes};
+use crate::geom::Point3;
+use crate::laplace::block::{self, BlockOperator, BlockVCycle, FixedFaces};
+use crate::laplace::{Boundary, Element, LaplaceInfo, LaplaceParams, Potential};
+use crate::stack::HexMesh;
+use std::time::Instant;
+
+/// Whether the level's Laplace problem is solved the old way, gathered on rank 0 with the
+/// serial solver and distributed from there (`MYOMESH_LAPLACE_SOLVE=gathered`, for comparison).
+pub fn gathered() -> bool {
+    std::env::var("MYOMESH_LAPLACE_SOLVE").is_ok_and(|v| v == "gathered")
+}
+
+/// Tunables of the distributed solve.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SolveParams {
+    /// Element, boundary conditions, tolerances and multigrid settings (the serial solver's).
+    pub laplace: LaplaceParams,
+    /// Overlap δ of the local problems as a fraction of the subdomain's elements per direction,
+    /// rounded up to a multiple of 4 elements (so the grown blocks keep multigrid levels), at
+    /// most one subdomain. Default 0.25 (H/δ = 4): measured fewest seconds on the biceps, ℓ = 1.
+    pub overlap: f64,
+    /// Coarse-grid elements per subdomain and direction (the stride c = e / this, rounded to a
+    /// divisor of e; in z the same stride as laterally). Default 4; 0 disables the coarse grid
+    /// (one-level Schwarz, whose iterations grow with R).
+    pub coarse_elements: usize,
+}
+
+impl Default for SolveParams {
+    fn default() -> Self {
+        SolveParams { laplace: LaplaceParams::default(), overlap: 0.25, coarse_elements: 4 }
+    }
+}
+
+/// Closed boxes of global node indices, [lo, hi] per direction.
+type Box3 = [[usize; 2]; 3];
+
+fn dims(b: &Box3) -> [usize; 3] {
+    b.map(|[l, h]| h - l + 1)
+}
+
+fn count(b: &Box3) -> usize {
+    dims(b).iter().product()
+}
+
+fn intersect(a: &Box3, b: &Box3) -> Option<Box3> {
+    let mut o = [[0; 2]; 3];
+    for d in 0..3 {
+        o[d] = [a[d][0].max(b[d][0]), a[d][1].min(b[d][1])];
+        if o[d][0] > o[d][1] {
+            return None;
+        }
+    }
+    Some(o)
+}
+
+/// Calls f(local index in `outer`, global index) for every node of `inner` ⊆ `outer`, in
+/// lexicographic order (i fastest).
+fn for_nodes(outer: &Box3, inner: &Box3, mut f: impl FnMut(usize, [usize; 3])) {
+    let [nx, ny, _] = dims(outer);
+    for k in inner[2][0]..=inner[2][1] {
+        for j in inner[1][0]..=inner[1][1] {
+            let row = ((k - outer[2][0]) * ny + (j - outer[1][0])) * nx - outer[0][0];
+            for i in inner[0][0]..=inner[0][1] {
+                f(row + i, [i, j, k]);
+            }
+        }
+    }
+}
+
+/// The `w` values per node of `inner`, taken from `data` on `outer`.
+fn extract(outer: &Box3, data: &[f64], w: usize, inner: &Box3) -> Vec<f64> {
+    let mut v = Vec::with_capacity(count(inner) * w);
+    for_nodes(outer, inner, |l, _| v.extend_from_slice(&data[l * w..(l + 1) * w]));
+    v
+}
+
+/// How a level's refined grid is split: R³ subdomains of e = (eₓ, e_y, e_z) elements.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Layout {
+    pub level: usize,
+    pub e: [usize; 3],
+}
+
+impl Layout {
+    /// Subdomains per direction.
+    pub fn r(&self) -> usize {
+        1 << self.level
+    }
+    /// Global nodes per direction.
+    pub fn nodes(&self) -> [usize; 3] {
+        self.e.map(|e| self.r() * e + 1)
+    }
+    /// The node box of subdomain (rank) q.
+    pub fn own(&self, q: usize) -> Box3 {
+        let p = Place::new(self.level, q);
+        let c = [p.x, p.y, p.z];
+        std::array::from_fn(|d| [c[d] * self.e[d], (c[d] + 1) * self.e[d]])
+    }
+    /// The node box of q grown by `w` elements per direction, clipped to the grid.
+    pub fn grown(&self, q: usize, w: [usize; 3]) -> Box3 {
+        let (o, g) = (self.own(q), self.nodes());
+        std::array::from_fn(|d| [o[d][0].saturating_sub(w[d]), (o[d][1] + w[d]).min(g[d] - 1)])
+    }
+}
+
+/// The neighbour pattern of one target box per rank, T_q = B_q grown by `w`: which parts this
+/// rank receives (T_me ∩ B_t) and sends (B_me ∩ T_t).
+#[derive(Debug, Clone)]
+struct Halo {
+    tag: u16,
+    own: Box3,
+    target: Box3,
+    recv: Vec<(usize, Box3)>,
+    send: Vec<(usize, Box3)>,
+}
+
+impl Halo {
+    fn new(layout: &Layout, ranks: usize, me: usize, w: [usize; 3], tag: u16) -> Halo {
+        let (own, target) = (layout.own(me), layout.grown(me, w));
+        let others = (0..ranks).filter(|&t| t != me);
+        let recv = others.clone().filter_map(|t| Some((t, intersect(&target, &layout.own(t))?)));
+        let send = others.filter_map(|t| Some((t, intersect(&own, &layout.grown(t, w))?)));
+        Halo { tag, own, target, recv: recv.collect(), send: send.collect() }
+    }
+
+    fn swap(
+        &self,
+        comm: &dyn Comm,
+        out: &[(usize, Box3)],
+        from: &[(usize, Box3)],
+        data: &dyn Fn(&Box3) -> Vec<f64>,
+    ) -> Vec<Vec<f64>> {
+        if out.is_empty() && from.is_empty() {
+            return Vec::new();
+        }
+        let outgoing: Vec<(usize, Vec<u8>)> =
+            out.iter().map(|(t, b)| (*t, f64s_to_bytes(&data(b)))).collect();
+        let ranks: Vec<usize> = from.iter().map(|(t, _)| *t).collect();
+        comm.exchange(self.tag, &outgoing, &ranks).iter().map(|b| bytes_to_f64s(b)).collect()
+    }
+
+    /// `w` values per node on the target box from the values on the own box; a node held by
+    /// several ranks takes the lowest rank's value, so all copies agree. Collective on the
+    /// ranks of the pattern.
+    fn gather(&self, comm: &dyn Comm, own: &[f64], w: usize) -> Vec<f64> {
+        let got = self.swap(comm, &self.send, &self.recv, &|b| extract(&self.own, own, w, b));
+        let mut parts: Vec<(usize, &Box3, &[f64])> =
+            self.recv.iter().zip(&got).map(|((t, b), v)| (*t, b, v.as_slice())).collect();
+        parts.push((comm.rank(), &self.own, own));
+        parts.sort_by(|a, b| b.0.cmp(&a.0));
+        let mut out = vec![0.0; count(&self.target) * w];
+        for (_, b, v) in parts {
+            let mut s = 0;
+            for_nodes(&self.target, b, |l, _| {
+                out[l * w..(l + 1) * w].copy_from_slice(&v[s..s + w]);
+                s += w;
+            });
+        }
+        out
+    }
+
+    /// The sum over all ranks' target-box values onto the own box (the transpose of
+    /// [`Halo::gather`]): each node's parts are added in rank order, so all copies agree.
+    fn scatter_add(&self, comm: &dyn Comm, target: &[f64]) -> Vec<f64> {
+        let got = self.swap(comm, &self.recv, &self.send, &|b| extract(&self.target, target, 1, b));
+        let mine = extract(&self.target, target, 1, &self.own);
+        let mut parts: Vec<(usize, &Box3, &[f64])> =
+            self.send.iter().zip(&got).map(|((t, b), v)| (*t, b, v.as_slice())).collect();
+        parts.push((comm.rank(), &self.own, &mine));
+        parts.sort_by_key(|p| p.0);
+        let mut out = vec![0.0; count(&self.own)];
+        for (_, b, v) in parts {
+            let mut s = 0;
+            for_nodes(&self.own, b, |l, _| {
+                out[l] += v[s];
+                s += 1;
+            });
+        }
+        out
+    }
+}
+
+/// The coarse part of the preconditioner: every `stride`-th global node, its Q1 V-cycle and
+/// the fixed coarse nodes.
+#[derive(Debug, Clone)]
+struct Coarse {
+    stride: [usize; 3],
+    dims: [usize; 3],
+    vcycle: BlockVCycle,
+    fixed: Vec<bool>,
+}
+
+/// One rank's share of the distributed solve, set up and ready to iterate.
+#[derive(Debug)]
+pub struct LevelSolver {
+    layout: Layout,
+    params: SolveParams,
+    /// The own block of the refined mesh.
+    mesh: HexMesh,
+    op: BlockOperator,
+    fixed: Vec<bool>,
+    owned: Vec<bool>,
+    interface: Halo,
+    overlap: Halo,
+    local: BlockVCycle,
+    local_fixed: Vec<bool>,
+    coarse: Option<Coarse>,
+    /// Load (consistent) and initial guess with the essential values.
+    load: Vec<f64>,
+    x0: Vec<f64>,
+    areas: [f64; 2],
+    setup_seconds: f64,
+}
+
+/// Assembles rank `comm.rank()`'s part: `own` is its block of the refined level mesh (the
+/// subdomain refined r times). Collective: all exchanges happen before the first local
+/// failure, so an `Err` (inverted element, Q2 on an odd block) is safe to `agree` on.
+pub fn setup(
+    comm: &dyn Comm,
+    layout: Layout,
+    own: HexMesh,
+    params: &SolveParams,
+) -> Result<LevelSolver, String> {
+    let start = Instant::now();
+    let (me, ranks) = (comm.rank(), comm.size());
+    let delta = layout.e.map(|e| {
+        let d = (e as f64 * params.overlap / 4.0).ceil() as usize * 4;
+        d.clamp(1, e)
+    });
+    let interface = Halo::new(&layout, ranks, me, [0; 3], tags::SOLVE);
+    let overlap = Halo::new(&layout, ranks, me, delta, tags::SOLVE);
+    let flat: Vec<f64> = own.nodes.iter().flat_map(|p| [p.x, p.y, p.z]).collect();
+    let ext = overlap.gather(comm, &flat, 3);
+    let coarse_mesh = coarse_grid(comm, &layout, &overlap.own, &flat, params.coarse_elements);
+    let bottom = own.nodes.iter().map(|p| p.z).fold(f64::INFINITY, f64::min);
+    let top = own.nodes.iter().map(|p| p.z).fold(f64::NEG_INFINITY, f64::max);
+    let mut zr = [bottom, -top];
+    comm.all_reduce(&mut zr, ReduceOp::Min);
+    let (zb, zt) = (zr[0], -zr[1]);
+    let lp = &params.laplace;
+    let boundary = lp.boundary;
+    let element = lp.element;
+
+    // Areas and the Neumann load: the bottom subdomains' bottom faces, the top ones' tops.
+    let g = layout.nodes();
+    let own_box = overlap.own;
+    let (mb, mt, ab, at) = block::face_integrals(&own, element);
+    let (is_bottom, is_top) = (own_box[2][0] == 0, own_box[2][1] == g[2] - 1);
+    let mut areas = [if is_bottom { ab } else { 0.0 }, if is_top { at } else { 0.0 }];
+    comm.all_reduce(&mut areas, ReduceOp::Sum);
+    let partial: Vec<f64> = match boundary {
+        Boundary::Dirichlet => vec![0.0; own.nodes.len()],
+        Boundary::Neumann => mb
+            .iter()
+            .zip(&mt)
+            .map(|(b, t)| {
+                let bt = if is_bottom { -b / areas[0] } else { 0.0 };
+                bt + if is_top { t / areas[1] } else { 0.0 }
+            })
+            .collect(),
+    };
+    let load = interface.scatter_add(comm, &partial);
+    let coarse = coarse_mesh.and_then(|(m, stride)| {
+        let fixed = coarse_fixed(boundary);
+        let vcycle = BlockVCycle::new(&m, fixed, lp).ok()?;
+        let dims = [m.nx, m.ny, m.nz];
+        Some(Coarse { stride, dims, vcycle, fixed: fixed.mask(dims) })
+    });
+    // From here on, failures are local.
+    if boundary == Boundary::Neumann && !(areas[0] > 0.0 && areas[1] > 0.0) {
+        return Err(format!(
+            "bottom/top face areas {:e}, {:e} must be positive",
+            areas[0], areas[1]
+        ));
+    }
+    let op = BlockOperator::assemble(&own, element).map_err(|e| format!("own block: {e}"))?;
+    let ext_box = overlap.target;
+    let [ex, ey, ez] = dims(&ext_box);
+    let ext_mesh = HexMesh {
+        nx: ex,
+        ny: ey,
+        nz: ez,
+        nodes: ext.chunks_exact(3).map(|c| Point3::new(c[0], c[1], c[2])).collect(),
+    };
+    let local_set = FixedFaces {
+        faces: std::array::from_fn(|f| {
+            let (d, hi) = (f / 2, f % 2 == 1);
+            let artificial = if hi { ext_box[d][1] < g[d] - 1 } else { ext_box[d][0] > 0 };
+            artificial || (d == 2 && boundary == Boundary::Dirichlet)
+        }),
+        corner: boundary == Boundary::Neumann && ext_box.iter().all(|r| r[0] == 0),
+    };
+    let local = BlockVCycle::new(&ext_mesh, local_set, lp)
+        .map_err(|e| format!("overlapping block {ext_box:?}: {e}"))?;
+    let local_fixed = local_set.mask([ex, ey, ez]);
+    let mut fixed = vec![false; own.nodes.len()];
+    let mut owned = vec![false; own.nodes.len()];
+    let mut x0 = vec![0.0; own.nodes.len()];
+    for_nodes(&own_box, &own_box, |l, [i, j, k]| {
+        let idx = [i, j, k];
+        owned[l] = (0..3).all(|d| idx[d] < own_box[d][1] || own_box[d][1] == g[d] - 1);
+        let z = own.nodes[l].z;
+        match boundary {
+            Boundary::Dirichlet => {
+                fixed[l] = k == 0 || k == g[2] - 1;
+                x0[l] = if k == 0 {
+                    0.0
+                } else if k == g[2] - 1 {
+                    1.0
+                } else {
+                    (z - zb) / (zt - zb)
+                };
+            }
+            Boundary::Neumann => {
+                fixed[l] = i == 0 && j == 0 && k == 0;
+                x0[l] = if fixed[l] { 0.0 } else { 2.0 * (z - zb) / (areas[0] + areas[1]) };
+            }
+        }
+    });
+    Ok(LevelSolver {
+        layout,
+        params: params.clone(),
+        mesh: own,
+        op,
+        fixed,
+        owned,
+        interface,
+        overlap,
+        local,
+        local_fixed,
+        coarse,
+        load,
+        x0,
+        areas,
+        setup_seconds: start.elapsed().as_secs_f64(),
+    })
+}
+
+/// The essential nodes of the coarse problem: the Dirichlet faces, or the Neumann pin.
+fn coarse_fixed(boundary: Boundary) -> FixedFaces {
+    match boundary {
+        Boundary::Dirichlet => {
+            FixedFaces { faces: [false, false, false, false, true, true], corner: false }
+        }
+        Boundary::Neumann => FixedFaces { faces: [false; 6], corner: true },
+    }
+}
+
+/// The coarse mesh (every c-th global node) on every rank, from every rank's own nodes, and the
+/// strides; `None` without a coarse grid. Collective.
+fn coarse_grid(
+    comm: &dyn Comm,
+    layout: &Layout,
+    own_box: &Box3,
+    flat: &[f64],
+    per_subdomain: usize,
+) -> Option<(HexMesh, [usize; 3])> {
+    if per_subdomain == 0 {
+        return None;
+    }
+    // The largest divisor of eₓ that is at most eₓ / per_subdomain (at least 1) laterally, the
+    // largest divisor of e_z not above it in z.
+    let divisor_below = |e: usize, at_most: usize| (1..=at_most.max(1)).rev().find(|c| e % c == 0);
+    let c = divisor_below(layout.e[0], layout.e[0] / per_subdomain)?;
+    let cz = divisor_below(layout.e[2], c)?;
+    let stride = [c, c, cz];
+    let g = layout.nodes();
+    let cd: [usize; 3] = std::array::from_fn(|d| (g[d] - 1) / stride[d] + 1);
+    let sub: Box3 =
+        std::array::from_fn(|d| [own_box[d][0].div_ceil(stride[d]), own_box[d][1] / stride[d]]);
+    let mut mine = Vec::with_capacity(count(&sub) * 3);
+    let sub_fine: Box3 = std::array::from_fn(|d| sub[d].map(|v| v * stride[d]));
+    for_nodes(own_box, &sub_fine, |l, [i, j, k]| {
+        if i % stride[0] == 0 && j % stride[1] == 0 && k % stride[2] == 0 {
+            mine.extend_from_slice(&flat[3 * l..3 * l + 3]);
+        }
+    });
+    let all = comm.all_gather(&f64s_to_bytes(&mine));
+    let full: Box3 = std::array::from_fn(|d| [0, cd[d] - 1]);
+    let mut nodes = vec![Point3::origin(); count(&full)];
+    for (q, bytes) in all.iter().enumerate() {
+        let ob = layout.own(q);
+        let sb: Box3 =
+            std::array::from_fn(|d| [ob[d][0].div_ceil(stride[d]), ob[d][1] / stride[d]]);
+        let v = bytes_to_f64s(bytes);
+        let mut s = 0;
+        for_nodes(&full, &sb, |l, _| {
+            nodes[l] = Point3::new(v[s], v[s + 1], v[s + 2]);
+            s += 3;
+        });
+    }
+    Some((HexMesh { nx: cd[0], ny: cd[1], nz: cd[2], nodes }, stride))
+}
+
+/// 1D trilinear weights of fine index f on a coarse grid of stride c: [(coarse, weight); 2].
+#[inline]
+fn weights(f: usize, c: usize, last: usize) -> [(usize, f64); 2] {
+    let cell = (f / c).min(last.saturating_sub(1));
+    let t = (f - cell * c) as f64 / c as f64;
+    [(cell, 1.0 - t), ((cell + 1).min(last), t)]
+}
+
+impl LevelSolver {
+    /// Global products: Σ over owned nodes of Πⱼ vⱼ for each tuple, reduced over all ranks.
+    fn dots(&self, comm: &dyn Comm, pairs: &[(&[f64], &[f64])]) -> Vec<f64> {
+        let mut s: Vec<f64> = pairs
+            .iter()
+            .map(|(a, b)| {
+                a.iter()
+                    .zip(*b)
+                    .zip(&self.owned)
+                    .filter(|(_, o)| **o)
+                    .map(|((x, y), _)| x * y)
+                    .sum()
+            })
+            .collect();
+        comm.all_reduce(&mut s, ReduceOp::Sum);
+        s
+    }
+
+    /// y = A·x (no boundary conditions), consistent.
+    fn product(&self, comm: &dyn Comm, x: &[f64]) -> Vec<f64> {
+        let mut y = vec![0.0; x.len()];
+        self.op.apply(x, &mut y);
+        self.interface.scatter_add(comm, &y)
+    }
+
+    /// z = M⁻¹·r, the two-level additive Schwarz preconditioner.
+    fn precondition(&self, comm: &dyn Comm, r: &[f64]) -> Vec<f64> {
+        let mut re = self.overlap.gather(comm, r, 1);
+        for (v, &f) in re.iter_mut().zip(&self.local_fixed) {
+            if f {
+                *v = 0.0;
+            }
+        }
+        let mut ze = vec![0.0; re.len()];
+        self.local.apply(&re, &mut ze);
+        let mut z = self.overlap.scatter_add(comm, &ze);
+        if let Some(c) = &self.coarse {
+            self.coarse_correction(comm, c, r, &mut z);
+        }
+        for (v, &f) in z.iter_mut().zip(&self.fixed) {
+            if f {
+                *v = 0.0;
+            }
+        }
+        z
+    }
+
+    /// z += P·V₀·Pᵀ·r.
+    fn coarse_correction(&self, comm: &dyn Comm, c: &Coarse, r: &[f64], z: &mut [f64]) {
+        let own = &self.overlap.own;
+        let [cx, cy, cz] = c.dims;
+        let mut rc = vec![0.0; cx * cy * cz];
+        let w = |idx: [usize; 3]| {
+            let f = |d: usize| weights(idx[d], c.stride[d], c.dims[d] - 1);
+            [f(0), f(1), f(2)]
+        };
+        for_nodes(own, own, |l, idx| {
+            if !self.owned[l] || r[l] == 0.0 {
+                return;
+            }
+            let [wi, wj, wk] = w(idx);
+            for (kc, a) in wk {
+                for (jc, b) in wj {
+                    for (ic, d) in wi {
+                        rc[(kc * cy + jc) * cx + ic] += a * b * d * r[l];
+                    }
+                }
+            }
+        });
+        comm.all_reduce(&mut rc, ReduceOp::Sum);
+        for (v, &f) in rc.iter_mut().zip(&c.fixed) {
+            if f {
+                *v = 0.0;
+            }
+        }
+        let mut xc = vec![0.0; rc.len()];
+        c.vcycle.apply(&rc, &mut xc);
+        for_nodes(own, own, |l, idx| {
+            let [wi, wj, wk] = w(idx);
+            let mut s = 0.0;
+            for (kc, a) in wk {
+                for (jc, b) in wj {
+                    for (ic, d) in wi {
+                        s += a * b * d * xc[(kc * cy + jc) * cx + ic];
+                    }
+                }
+            }
+            z[l] += s;
+        });
+    }
+
+    /// Runs PCG from the warm start; returns the own block's nodal potential (consistent) and
+    /// the solve's report. Collective; every rank returns the same `Ok`/`Err`.
+    pub fn solve(&self, comm: &dyn Comm) -> Result<(Vec<f64>, LaplaceInfo), String> {
+        let start = Instant::now();
+        let cg = &self.params.laplace.solver;
+        let n = self.mesh.nodes.len();
+        let mut x = self.x0.clone();
+        // ‖b‖ of the serial solver's reduced system: load − A·g on free rows, g on fixed ones.
+        let g: Vec<f64> = (0..n).map(|i| if self.fixed[i] { x[i] } else { 0.0 }).collect();
+        let ag = self.product(comm, &g);
+        let b: Vec<f64> =
+            (0..n).map(|i| if self.fixed[i] { g[i] } else { self.load[i] - ag[i] }).collect();
+        let ax = self.product(comm, &x);
+        let mut r: Vec<f64> =
+            (0..n).map(|i| if self.fixed[i] { 0.0 } else { self.load[i] - ax[i] }).collect();
+        let mut z = self.precondition(comm, &r);
+        let d = self.dots(comm, &[(&b, &b), (&r, &r), (&r, &z)]);
+        let b_norm = d[0].sqrt();
+        let scale = if b_norm > 0.0 { b_norm } else { 1.0 };
+        let target = (cg.rel_tol * b_norm).max(cg.abs_tol);
+        let (mut r_norm, mut rz) = (d[1].sqrt(), d[2]);
+        let mut p = z.clone();
+        let mut iterations = 0;
+        while r_norm > target {
+            if iterations == cg.max_iterations {
+                return Err(format!(
+                    "the Laplace solve did not converge: relative residual {:e} after {} \
+                     iterations",
+                    r_norm / scale,
+                    iterations
+                ));
+            }
+            iterations += 1;
+            let mut q = self.product(comm, &p);
+            for (v, &f) in q.iter_mut().zip(&self.fixed) {
+                if f {
+                    *v = 0.0;
+                }
+            }
+            let pq = self.dots(comm, &[(&p, &q)])[0];
+            if !(pq > 0.0 && pq.is_finite()) {
+                return Err(format!("CG breakdown in iteration {iterations}: pᵀAp = {pq:e}"));
+            }
+            let alpha = rz / pq;
+            for i in 0..n {
+                x[i] += alpha * p[i];
+                r[i] -= alpha * q[i];
+            }
+            z = self.precondition(comm, &r);
+            let d = self.dots(comm, &[(&r, &r), (&r, &z)]);
+            r_norm = d[0].sqrt();
+            let beta = d[1] / rz;
+            rz = d[1];
+            for i in 0..n {
+                p[i] = z[i] + beta * p[i];
+            }
+        }
+        if self.params.laplace.boundary == Boundary::Neumann {
+            let ones = vec![1.0; n];
+            let total = self.layout.nodes().iter().product::<usize>() as f64;
+            let mean = self.dots(comm, &[(&x, &ones)])[0] / total;
+            x.iter_mut().for_each(|v| *v -= mean);
+        }
+        let info = LaplaceInfo {
+            unknowns: self.layout.nodes().iter().product(),
+            iterations,
+            residual: r_norm / scale,
+            levels: self.local.levels(),
+            seconds: start.elapsed().as_secs_f64(),
+            setup_seconds: self.setup_seconds,
+            area_bottom: self.areas[0],
+            area_top: self.areas[1],
+        };
+        Ok((x, info))
+    }
+
+    /// The own block grown by `ghost` elements laterally (not in z), positions and values from
+    /// the ranks that hold them, as a potential on its block mesh and the block's global offset.
+    /// Collective.
+    pub fn ghosts(
+        &self,
+        comm: &dyn Comm,
+        values: &[f64],
+        ghost: usize,
+        info: LaplaceInfo,
+    ) -> (Potential, [usize; 3]) {
+        let me = comm.rank();
+        let halo = Halo::new(&self.layout, comm.size(), me, [ghost, ghost, 0], tags::FIELD);
+        let own: Vec<f64> =
+            self.mesh.nodes.iter().zip(values).flat_map(|(p, v)| [p.x, p.y, p.z, *v]).collect();
+        let all = halo.gather(comm, &own, 4);
+        let [nx, ny, nz] = dims(&halo.target);
+        let mesh = HexMesh {
+            nx,
+            ny,
+            nz,
+            nodes: all.chunks_exact(4).map(|c| Point3::new(c[0], c[1], c[2])).collect(),
+        };
+        let values = all.chunks_exact(4).map(|c| c[3]).collect();
+        let element: Element = self.params.laplace.element;
+        let offset = halo.target.map(|r| r[0]);
+        (Potential { mesh, element, values, info }, offset)
+    }
+
+    /// The own block of the refined mesh.
+    pub fn mesh(&self) -> &HexMesh {
+        &self.mesh
+    }
+}

@@ -1,0 +1,195 @@
+//! The distributed Laplace solve (`parallel::solve`) against the serial solver: the same
+//! global mesh (a distorted box) solved on 1 and on 8 ranks, one block per rank, agrees with
+//! `laplace::solve` within the stated tolerance; and the iteration counts for ℓ = 0, 1, 2
+//! (1, 8, 64 ranks) with the same block per rank (`--ignored`, slow on two cores).
+
+use crate::support::{have_mpirun, is_child, run_child, serial};
+use myomesh_worker::comm::{self, Comm, ReduceOp};
+use myomesh_worker::laplace::{self, Boundary, Element, LaplaceParams};
+use myomesh_worker::parallel::solve::{self, Layout, SolveParams};
+use myomesh_worker::stack::HexMesh;
+use std::time::Instant;
+
+/// Relative max-norm difference allowed between the distributed and the serial potential,
+/// both solved to rel_tol 1e-10 (the CG error is ≲ κ·1e-10 of ‖p‖; measured ≤ 1e-9).
+const AGREE: f64 = 1e-6;
+
+#[test]
+fn laplace_agrees_on_one_and_eight_ranks() {
+    let _one_at_a_time = serial();
+    if !have_mpirun() {
+        eprintln!("skipped: no mpirun");
+        return;
+    }
+    for n in [1, 8] {
+        let out = run_child(n, "laplace::child_agree");
+        eprintln!("{out}");
+        assert_eq!(out.matches("agree ok").count(), 3, "{out}");
+    }
+}
+
+/// The ℓ = 0, 1, 2 iteration counts (one 16 × 16 × 100-element block per rank, as the biceps'
+/// subdomains at refinement 1): `cargo test --release -p myomesh-worker --test mpi -- --ignored
+/// laplace_iterations_scale --nocapture`.
+#[test]
+#[ignore]
+fn laplace_iterations_scale() {
+    let _one_at_a_time = serial();
+    if !have_mpirun() {
+        return;
+    }
+    for n in [1, 8, 64] {
+        let out = run_child(n, "laplace::child_scale");
+        for line in out.lines().filter(|l| l.contains("scale:")) {
+            eprintln!("{line}");
+        }
+    }
+}
+
+/// The block of rank `q` of the global mesh.
+fn block(global: &HexMesh, layout: &Layout, q: usize) -> HexMesh {
+    let b = layout.own(q);
+    let mut nodes = Vec::new();
+    for k in b[2][0]..=b[2][1] {
+        for j in b[1][0]..=b[1][1] {
+            for i in b[0][0]..=b[0][1] {
+                nodes.push(global.node(i, j, k));
+            }
+        }
+    }
+    let d = b.map(|r| r[1] - r[0] + 1);
+    HexMesh { nx: d[0], ny: d[1], nz: d[2], nodes }
+}
+
+fn level_of(ranks: usize) -> usize {
+    (0..4).find(|l| 8usize.pow(*l as u32) == ranks).expect("8^l ranks")
+}
+
+#[test]
+fn child_agree() {
+    if !is_child("laplace::child_agree") {
+        return;
+    }
+    let world = comm::world().expect("MPI initialises once");
+    let c: &dyn Comm = world.as_ref();
+    let level = level_of(c.size());
+    let r = 1 << level;
+    let e = [16 / r, 16 / r, 24 / r];
+    let layout = Layout { level, e };
+    let g = layout.nodes();
+    let global = laplace::distorted_box([g[0] - 1, g[1] - 1, g[2] - 1], [1.0, 1.0, 2.5], 0.1);
+    for (element, boundary) in [
+        (Element::Q1, Boundary::Dirichlet),
+        (Element::Q1, Boundary::Neumann),
+        (Element::Q2, Boundary::Dirichlet),
+    ] {
+        let lp = LaplaceParams { element, boundary, ..LaplaceParams::default() };
+        let reference = laplace::solve(&global, &lp).expect("serial solve");
+        let params = SolveParams { laplace: lp, ..SolveParams::default() };
+        let solver =
+            solve::setup(c, layout, block(&global, &layout, c.rank()), &params).expect("setup");
+        let (values, info) = solver.solve(c).expect("distributed solve");
+        let b = layout.own(c.rank());
+        let mut m = [0.0f64, 0.0f64];
+        let mut l = 0;
+        for k in b[2][0]..=b[2][1] {
+            for j in b[1][0]..=b[1][1] {
+                for i in b[0][0]..=b[0][1] {
+                    let want = reference.values[global.index(i, j, k)];
+                    m[0] = m[0].max((values[l] - want).abs());
+                    m[1] = m[1].max(want.abs());
+                    l += 1;
+                }
+            }
+        }
+        c.all_reduce(&mut m, ReduceOp::Max);
+        let rel = m[0] / m[1];
+        if c.rank() == 0 {
+            println!(
+                "{element:?} {boundary:?} on {} ranks: relative max difference {rel:.2e}, {} \
+                 iterations (serial {}), residual {:.1e}",
+                c.size(),
+                info.iterations,
+                reference.info.iterations,
+                info.residual
+            );
+        }
+        assert!(rel <= AGREE, "{element:?} {boundary:?}: {rel:e}");
+        // The ghost exchange reproduces the serial values on the grown block.
+        let (ghosted, offset) = solver.ghosts(c, &values, 2, info);
+        let mut gm = 0.0f64;
+        for k in 0..ghosted.mesh.nz {
+            for j in 0..ghosted.mesh.ny {
+                for i in 0..ghosted.mesh.nx {
+                    let gi = global.index(offset[0] + i, offset[1] + j, offset[2] + k);
+                    let li = ghosted.mesh.index(i, j, k);
+                    assert_eq!(ghosted.mesh.nodes[li], global.nodes[gi]);
+                    gm = gm.max((ghosted.values[li] - reference.values[gi]).abs());
+                }
+            }
+        }
+        assert!(gm / m[1] <= AGREE, "ghosts: {gm:e}");
+        if c.rank() == 0 {
+            println!("agree ok");
+        }
+    }
+}
+
+/// The nodes `b` of `laplace::distorted_box(g − 1, size, a)`.
+fn distorted_block(g: [usize; 3], b: [[usize; 2]; 3], size: [f64; 3], a: f64) -> HexMesh {
+    use std::f64::consts::PI;
+    let mut nodes = Vec::new();
+    for k in b[2][0]..=b[2][1] {
+        let w = k as f64 / (g[2] - 1) as f64;
+        for j in b[1][0]..=b[1][1] {
+            let v = j as f64 / (g[1] - 1) as f64;
+            for i in b[0][0]..=b[0][1] {
+                let u = i as f64 / (g[0] - 1) as f64;
+                let (su, sv, sw) = ((PI * u).sin(), (PI * v).sin(), (PI * w).sin());
+                nodes.push(myomesh_worker::geom::Point3::new(
+                    size[0] * (u + a * sv * sw),
+                    size[1] * (v + a * sw * su),
+                    size[2] * (w + a * su * sv * sw),
+                ));
+            }
+        }
+    }
+    let d = b.map(|r| r[1] - r[0] + 1);
+    HexMesh { nx: d[0], ny: d[1], nz: d[2], nodes }
+}
+
+#[test]
+fn child_scale() {
+    if !is_child("laplace::child_scale") {
+        return;
+    }
+    let world = comm::world().expect("MPI initialises once");
+    let c: &dyn Comm = world.as_ref();
+    let level = level_of(c.size());
+    let layout = Layout { level, e: [16, 16, 100] };
+    // The block of this rank of a muscle-proportioned box (40 × 40 × 148 at ℓ = 1) with the
+    // distortion of `laplace::distorted_box`, generated for the block alone.
+    let g = layout.nodes();
+    let size = [20.0, 20.0, 74.0].map(|s: f64| s * (1 << level) as f64);
+    let own = distorted_block(g, layout.own(c.rank()), size, 0.1);
+    for coarse in [4, 0] {
+        let params = SolveParams { coarse_elements: coarse, ..SolveParams::default() };
+        let t = Instant::now();
+        let solver = solve::setup(c, layout, own.clone(), &params).expect("setup");
+        let (_, info) = solver.solve(c).expect("solve");
+        if c.rank() == 0 {
+            println!(
+                "scale: level {level}, {} ranks, {} unknowns, coarse grid {}: {} iterations, \
+                 residual {:.1e}, setup {:.2} s, solve {:.2} s, total {:.2} s",
+                c.size(),
+                info.unknowns,
+                if coarse > 0 { "on" } else { "off" },
+                info.iterations,
+                info.residual,
+                info.setup_seconds,
+                info.seconds,
+                t.elapsed().as_secs_f64()
+            );
+        }
+    }
+}
