@@ -6,10 +6,11 @@
 //! * [`border`] (step 01, 08, 12): border points per subdomain, midpoint refinement with the new
 //!   points of surface faces projected onto the surface, the children's borders;
 //! * [`level`] (step 02–04): each subdomain's slices meshed by Alg. 1 (`pipeline::mesh_slice`,
-//!   fix and smooth), the subdomain meshes gathered into the level's global mesh, **one global
-//!   Laplace solve** (the serial multigrid-preconditioned CG of [`crate::laplace`], on rank 0 —
-//!   not yet a distributed solve), and every rank given its subdomain of the (refined) mesh and
-//!   solution plus ghost layers of half a subdomain towards its lateral neighbours;
+//!   fix and smooth), **one global Laplace solve** on all ranks of the level ([`solve`]: CG
+//!   with a two-level additive Schwarz preconditioner made of the serial solver's multigrid
+//!   V-cycles; `MYOMESH_LAPLACE_SOLVE=gathered` solves on rank 0 instead), and every rank's
+//!   subdomain of the (refined) mesh and solution plus ghost layers of half a subdomain towards
+//!   its lateral neighbours, exchanged with them;
 //! * [`streams`] (step 05–10): streamlines from the subdomain's grid nodes (the plus sign, the
 //!   faces and the corner lines at inner levels; all nodes at ℓ_max), traced as a pipeline across
 //!   the z ranks from the vertical centre outwards, sampled at equidistant z, surface nodes from

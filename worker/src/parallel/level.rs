@@ -1,6 +1,7 @@
 //! One level on its ranks (reference §2.4 steps 01–04, 12): refine the border, mesh the
-//! subdomain by Alg. 1, gather the level's global mesh, solve the potential flow once for all
-//! subdomains, hand every rank its subdomain with ghost layers, then trace ([`super::streams`]).
+//! subdomain by Alg. 1, solve the potential flow once for all subdomains (distributed,
+//! [`super::solve`]; or gathered on rank 0), give every rank its subdomain with ghost layers,
+//! then trace ([`super::streams`]).
 
 use super::border::{self, Border};
 use super::solve;

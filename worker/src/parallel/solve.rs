@@ -49,19 +49,35 @@ pub fn gathered() -> bool {
 pub struct SolveParams {
     /// Element, boundary conditions, tolerances and multigrid settings (the serial solver's).
     pub laplace: LaplaceParams,
-    /// Overlap δ of the local problems as a fraction of the subdomain's elements per direction,
-    /// rounded up to a multiple of 4 elements (so the grown blocks keep multigrid levels), at
-    /// most one subdomain. Default 0.25 (H/δ = 4): measured fewest seconds on the biceps, ℓ = 1.
-    pub overlap: f64,
-    /// Coarse-grid elements per subdomain and direction (the stride c = e / this, rounded to a
-    /// divisor of e; in z the same stride as laterally). Default 4; 0 disables the coarse grid
-    /// (one-level Schwarz, whose iterations grow with R).
+    /// Overlap δ of the local problems laterally and in z, as fractions of the subdomain's
+    /// elements per direction, rounded up to an even number of elements (at least 2, at most
+    /// one subdomain). Default 0.125 and 0.02 (2 elements each at ℓ = 1): on the biceps, ℓ = 1,
+    /// 55 iterations, as many as with [0.25, 0.125] (55) or [0.5, 0.25] (58), at the least work.
+    pub overlap: [f64; 2],
+    /// Coarse-grid elements per subdomain and direction, at most (the stride c ≥ e / this, a
+    /// divisor of e; in z the largest divisor of e_z not above c). Default 8. 0 disables the
+    /// coarse grid (one-level Schwarz, whose iterations grow with R).
     pub coarse_elements: usize,
+    /// The coarse grid has at most this many times the nodes of one rank's block (the stride
+    /// grows until it fits), so its redundant solve on every rank costs about one local
+    /// V-cycle. Default 1. On the biceps, ℓ = 1 (8 ranks): 85 iterations without a coarse
+    /// grid, 51/55/38 with 2/4/8 coarse elements per subdomain, 24 with the full fine grid.
+    pub coarse_size: f64,
+    /// Scale each local correction by D_s = m^(−½) on both sides (m: how many overlapping
+    /// blocks hold the node), so the overlapping corrections average instead of adding up:
+    /// Σ_s R_sᵀ D_s V_s D_s R_s stays symmetric positive definite. Default on.
+    pub weighted: bool,
 }
 
 impl Default for SolveParams {
     fn default() -> Self {
-        SolveParams { laplace: LaplaceParams::default(), overlap: 0.25, coarse_elements: 4 }
+        SolveParams {
+            laplace: LaplaceParams::default(),
+            overlap: [0.125, 0.02],
+            coarse_elements: 8,
+            coarse_size: 1.0,
+            weighted: true,
+        }
     }
 }
 
@@ -237,7 +253,8 @@ pub struct LevelSolver {
     interface: Halo,
     overlap: Halo,
     local: BlockVCycle,
-    local_fixed: Vec<bool>,
+    /// D_s on the grown block (all 1 unweighted); zero at the local problem's fixed nodes.
+    local_weight: Vec<f64>,
     coarse: Option<Coarse>,
     /// Load (consistent) and initial guess with the essential values.
     load: Vec<f64>,
@@ -257,15 +274,16 @@ pub fn setup(
 ) -> Result<LevelSolver, String> {
     let start = Instant::now();
     let (me, ranks) = (comm.rank(), comm.size());
-    let delta = layout.e.map(|e| {
-        let d = (e as f64 * params.overlap / 4.0).ceil() as usize * 4;
-        d.clamp(1, e)
+    let delta: [usize; 3] = std::array::from_fn(|d| {
+        let f = params.overlap[d / 2];
+        let e = layout.e[d];
+        ((e as f64 * f / 2.0).ceil() as usize * 2).clamp(2, e.max(2)).min(e)
     });
     let interface = Halo::new(&layout, ranks, me, [0; 3], tags::SOLVE);
     let overlap = Halo::new(&layout, ranks, me, delta, tags::SOLVE);
     let flat: Vec<f64> = own.nodes.iter().flat_map(|p| [p.x, p.y, p.z]).collect();
     let ext = overlap.gather(comm, &flat, 3);
-    let coarse_mesh = coarse_grid(comm, &layout, &overlap.own, &flat, params.coarse_elements);
+    let coarse_mesh = coarse_grid(comm, &layout, &overlap.own, &flat, params);
     let bottom = own.nodes.iter().map(|p| p.z).fold(f64::INFINITY, f64::min);
     let top = own.nodes.iter().map(|p| p.z).fold(f64::NEG_INFINITY, f64::max);
     let mut zr = [bottom, -top];
@@ -327,6 +345,19 @@ pub fn setup(
     let local = BlockVCycle::new(&ext_mesh, local_set, lp)
         .map_err(|e| format!("overlapping block {ext_box:?}: {e}"))?;
     let local_fixed = local_set.mask([ex, ey, ez]);
+    let mut local_weight = vec![1.0; local_fixed.len()];
+    if params.weighted {
+        let boxes: Vec<Box3> = (0..ranks).map(|q| layout.grown(q, delta)).collect();
+        for_nodes(&ext_box, &ext_box, |l, idx| {
+            let inside = |b: &Box3| (0..3).all(|d| b[d][0] <= idx[d] && idx[d] <= b[d][1]);
+            local_weight[l] = 1.0 / (boxes.iter().filter(|b| inside(b)).count() as f64).sqrt();
+        });
+    }
+    for (w, &f) in local_weight.iter_mut().zip(&local_fixed) {
+        if f {
+            *w = 0.0;
+        }
+    }
     let mut fixed = vec![false; own.nodes.len()];
     let mut owned = vec![false; own.nodes.len()];
     let mut x0 = vec![0.0; own.nodes.len()];
@@ -361,7 +392,7 @@ pub fn setup(
         interface,
         overlap,
         local,
-        local_fixed,
+        local_weight,
         coarse,
         load,
         x0,
@@ -387,18 +418,24 @@ fn coarse_grid(
     layout: &Layout,
     own_box: &Box3,
     flat: &[f64],
-    per_subdomain: usize,
+    params: &SolveParams,
 ) -> Option<(HexMesh, [usize; 3])> {
-    if per_subdomain == 0 {
+    let per_subdomain = params.coarse_elements;
+    // One subdomain: its V-cycle already is the serial solver's whole hierarchy.
+    if per_subdomain == 0 || layout.r() == 1 {
         return None;
     }
-    // The largest divisor of eₓ that is at most eₓ / per_subdomain (at least 1) laterally, the
-    // largest divisor of e_z not above it in z.
-    let divisor_below = |e: usize, at_most: usize| (1..=at_most.max(1)).rev().find(|c| e % c == 0);
-    let c = divisor_below(layout.e[0], layout.e[0] / per_subdomain)?;
-    let cz = divisor_below(layout.e[2], c)?;
-    let stride = [c, c, cz];
     let g = layout.nodes();
+    let limit = params.coarse_size * count(own_box) as f64;
+    let largest_divisor = |e: usize, at_most: usize| (1..=at_most).rev().find(|c| e % c == 0);
+    let (c, cz) = (layout.e[0].div_ceil(per_subdomain).max(1)..=layout.e[0])
+        .filter(|c| layout.e[0] % c == 0)
+        .filter_map(|c| Some((c, largest_divisor(layout.e[2], c)?)))
+        .find(|&(c, cz)| {
+            let n = ((g[0] - 1) / c + 1) * ((g[1] - 1) / c + 1) * ((g[2] - 1) / cz + 1);
+            n as f64 <= limit
+        })?;
+    let stride = [c, c, cz];
     let cd: [usize; 3] = std::array::from_fn(|d| (g[d] - 1) / stride[d] + 1);
     let sub: Box3 =
         std::array::from_fn(|d| [own_box[d][0].div_ceil(stride[d]), own_box[d][1] / stride[d]]);
@@ -462,13 +499,14 @@ impl LevelSolver {
     /// z = M⁻¹·r, the two-level additive Schwarz preconditioner.
     fn precondition(&self, comm: &dyn Comm, r: &[f64]) -> Vec<f64> {
         let mut re = self.overlap.gather(comm, r, 1);
-        for (v, &f) in re.iter_mut().zip(&self.local_fixed) {
-            if f {
-                *v = 0.0;
-            }
+        for (v, w) in re.iter_mut().zip(&self.local_weight) {
+            *v *= w;
         }
         let mut ze = vec![0.0; re.len()];
         self.local.apply(&re, &mut ze);
+        for (v, w) in ze.iter_mut().zip(&self.local_weight) {
+            *v *= w;
+        }
         let mut z = self.overlap.scatter_add(comm, &ze);
         if let Some(c) = &self.coarse {
             self.coarse_correction(comm, c, r, &mut z);

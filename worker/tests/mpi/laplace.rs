@@ -172,18 +172,34 @@ fn child_scale() {
     let g = layout.nodes();
     let size = [20.0, 20.0, 74.0].map(|s: f64| s * (1 << level) as f64);
     let own = distorted_block(g, layout.own(c.rank()), size, 0.1);
-    for coarse in [4, 0] {
-        let params = SolveParams { coarse_elements: coarse, ..SolveParams::default() };
+    let env = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<f64>().ok());
+    let d = SolveParams::default();
+    let overlap =
+        [env("LAP_OVERLAP").unwrap_or(d.overlap[0]), env("LAP_OVERLAP_Z").unwrap_or(d.overlap[1])];
+    let coarses = match env("LAP_COARSE") {
+        Some(c) => vec![c as usize],
+        None => vec![d.coarse_elements, 0],
+    };
+    for coarse in coarses {
+        let weighted = env("LAP_WEIGHTED").is_none_or(|w| w > 0.0);
+        let coarse_size = env("LAP_COARSE_SIZE").unwrap_or(d.coarse_size);
+        let params = SolveParams {
+            coarse_elements: coarse,
+            coarse_size,
+            overlap,
+            weighted,
+            ..SolveParams::default()
+        };
         let t = Instant::now();
         let solver = solve::setup(c, layout, own.clone(), &params).expect("setup");
         let (_, info) = solver.solve(c).expect("solve");
         if c.rank() == 0 {
             println!(
-                "scale: level {level}, {} ranks, {} unknowns, coarse grid {}: {} iterations, \
-                 residual {:.1e}, setup {:.2} s, solve {:.2} s, total {:.2} s",
+                "scale: level {level}, {} ranks, {} unknowns, overlap {overlap:?}, weighted {weighted}, coarse {coarse} \
+                 per subdomain: {} iterations, residual {:.1e}, setup {:.2} s, solve {:.2} s, \
+                 total {:.2} s",
                 c.size(),
                 info.unknowns,
-                if coarse > 0 { "on" } else { "off" },
                 info.iterations,
                 info.residual,
                 info.setup_seconds,
@@ -191,5 +207,126 @@ fn child_scale() {
                 t.elapsed().as_secs_f64()
             );
         }
+    }
+}
+
+/// A dumped subdomain mesh (`MYOMESH_PARALLEL_DUMP`: little-endian x, y, z per node) of n × n
+/// nodes per slice.
+fn read_mesh(path: &std::path::Path, n: usize) -> HexMesh {
+    let b = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let v = comm::bytes_to_f64s(&b);
+    let nodes: Vec<_> =
+        v.chunks_exact(3).map(|c| myomesh_worker::geom::Point3::new(c[0], c[1], c[2])).collect();
+    let nz = nodes.len() / (n * n);
+    HexMesh { nx: n, ny: n, nz, nodes }
+}
+
+/// The biceps' level meshes: `LAP_MESHES=dir` of a `MYOMESH_PARALLEL_DUMP` run at ℓ = 1.
+/// 1 rank: the level-0 mesh; 8 ranks: the level-1 subdomains (and the serial solve of their
+/// assembled mesh for comparison); 64 ranks: the level-1 subdomains refined by 4 and split in
+/// 8, i.e. ℓ = 2 blocks of the ℓ = 1 size. Prints iterations and agreement.
+#[test]
+fn child_biceps() {
+    if !is_child("laplace::child_biceps") {
+        return;
+    }
+    let world = comm::world().expect("MPI initialises once");
+    let c: &dyn Comm = world.as_ref();
+    let dir = std::path::PathBuf::from(std::env::var("LAP_MESHES").expect("LAP_MESHES"));
+    // The dumped subdomains have 9 × 9 × 51 nodes; the pipeline solves them refined by 2.
+    let n = 9;
+    let level = level_of(c.size());
+    let me = c.rank();
+    let own = match level {
+        0 => laplace::refine(&read_mesh(&dir.join("level0_rank0_mesh.f64"), n), 2),
+        1 => laplace::refine(&read_mesh(&dir.join(format!("level1_rank{me}_mesh.f64")), n), 2),
+        _ => {
+            let p = myomesh_worker::parallel::Place::new(level, me);
+            let parent =
+                myomesh_worker::parallel::Place::new(1, 0).rank_of(p.x / 2, p.y / 2, p.z / 2);
+            let m = laplace::refine(
+                &read_mesh(&dir.join(format!("level1_rank{parent}_mesh.f64")), n),
+                4,
+            );
+            let (h, hz) = ((m.nx - 1) / 2, (m.nz - 1) / 2);
+            let o = [p.x % 2 * h, p.y % 2 * h, p.z % 2 * hz];
+            let mut nodes = Vec::new();
+            for k in 0..=hz {
+                for j in 0..=h {
+                    for i in 0..=h {
+                        nodes.push(m.node(o[0] + i, o[1] + j, o[2] + k));
+                    }
+                }
+            }
+            HexMesh { nx: h + 1, ny: h + 1, nz: hz + 1, nodes }
+        }
+    };
+    let layout = Layout { level, e: [own.nx - 1, own.ny - 1, own.nz - 1] };
+    let env = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<f64>().ok());
+    let d = SolveParams::default();
+    let params = SolveParams {
+        overlap: [
+            env("LAP_OVERLAP").unwrap_or(d.overlap[0]),
+            env("LAP_OVERLAP_Z").unwrap_or(d.overlap[1]),
+        ],
+        coarse_elements: env("LAP_COARSE").map_or(d.coarse_elements, |v| v as usize),
+        coarse_size: env("LAP_COARSE_SIZE").unwrap_or(d.coarse_size),
+        weighted: env("LAP_WEIGHTED").is_none_or(|w| w > 0.0),
+        ..d
+    };
+    let t = Instant::now();
+    let solver = solve::setup(c, layout, own.clone(), &params).expect("setup");
+    let (values, info) = solver.solve(c).expect("solve");
+    let secs = t.elapsed().as_secs_f64();
+    let mut rel = [f64::NAN, f64::NAN];
+    if level == 1 {
+        let g = layout.nodes();
+        let mut nodes = vec![myomesh_worker::geom::Point3::origin(); g.iter().product()];
+        for q in 0..8 {
+            let m =
+                laplace::refine(&read_mesh(&dir.join(format!("level1_rank{q}_mesh.f64")), n), 2);
+            let b = layout.own(q);
+            let mut l = 0;
+            for k in b[2][0]..=b[2][1] {
+                for j in b[1][0]..=b[1][1] {
+                    for i in b[0][0]..=b[0][1] {
+                        nodes[(k * g[1] + j) * g[0] + i] = m.nodes[l];
+                        l += 1;
+                    }
+                }
+            }
+        }
+        let global = HexMesh { nx: g[0], ny: g[1], nz: g[2], nodes };
+        let reference = laplace::solve(&global, &params.laplace).expect("serial solve");
+        let b = layout.own(me);
+        let mut m = [0.0f64, 0.0f64];
+        let mut l = 0;
+        for k in b[2][0]..=b[2][1] {
+            for j in b[1][0]..=b[1][1] {
+                for i in b[0][0]..=b[0][1] {
+                    let want = reference.values[global.index(i, j, k)];
+                    m[0] = m[0].max((values[l] - want).abs());
+                    m[1] = m[1].max(want.abs());
+                    l += 1;
+                }
+            }
+        }
+        c.all_reduce(&mut m, ReduceOp::Max);
+        rel = [m[0] / m[1], reference.info.iterations as f64];
+    }
+    if me == 0 {
+        println!(
+            "biceps: level {level}, {} ranks, {} unknowns, {params:?}: {} iterations, residual \
+             {:.1e}, setup {:.2} s, solve {:.2} s, total {secs:.2} s; vs serial: relative max \
+             difference {:.2e}, serial iterations {}",
+            c.size(),
+            info.unknowns,
+            info.iterations,
+            info.residual,
+            info.setup_seconds,
+            info.seconds,
+            rel[0],
+            rel[1]
+        );
     }
 }
