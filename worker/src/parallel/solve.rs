@@ -197,7 +197,7 @@ impl Halo {
         let mut parts: Vec<(usize, &Box3, &[f64])> =
             self.recv.iter().zip(&got).map(|((t, b), v)| (*t, b, v.as_slice())).collect();
         parts.push((comm.rank(), &self.own, own));
-        parts.sort_by(|a, b| b.0.cmp(&a.0));
+        parts.sort_by_key(|p| std::cmp::Reverse(p.0));
         let mut out = vec![0.0; count(&self.target) * w];
         for (_, b, v) in parts {
             let mut s = 0;
