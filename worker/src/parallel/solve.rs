@@ -667,6 +667,12 @@ impl LevelSolver {
         (Potential { mesh, element, values, info }, offset)
     }
 
+    /// The local and the coarse V-cycles' grids (see [`BlockVCycle::shape`]).
+    pub fn hierarchy(&self) -> String {
+        let c = self.coarse.as_ref().map(|c| (c.stride, c.vcycle.shape()));
+        format!("local {:?}, coarse {:?}", self.local.shape(), c)
+    }
+
     /// The own block of the refined mesh.
     pub fn mesh(&self) -> &HexMesh {
         &self.mesh

@@ -278,6 +278,7 @@ fn child_biceps() {
     let solver = solve::setup(c, layout, own.clone(), &params).expect("setup");
     let (values, info) = solver.solve(c).expect("solve");
     let secs = t.elapsed().as_secs_f64();
+    println!("rank {me}: {}", solver.hierarchy());
     let mut rel = [f64::NAN, f64::NAN];
     if level == 1 {
         let g = layout.nodes();

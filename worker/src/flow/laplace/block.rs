@@ -113,4 +113,10 @@ impl BlockVCycle {
     pub fn levels(&self) -> usize {
         self.0.levels()
     }
+
+    /// The grids' node dimensions, fine first, and whether the coarsest is solved directly
+    /// (banded Cholesky) rather than by Gauss–Seidel sweeps.
+    pub fn shape(&self) -> (Vec<[usize; 3]>, bool) {
+        self.0.shape()
+    }
 }

@@ -148,6 +148,12 @@ impl Multigrid {
         self.levels.len()
     }
 
+    /// The grids' node dimensions, fine first, and whether the coarsest is solved directly.
+    pub fn shape(&self) -> (Vec<[usize; 3]>, bool) {
+        let dims = self.levels.iter().map(|l| l.st.dims).collect();
+        (dims, matches!(self.coarse, Coarse::Direct(_)))
+    }
+
     /// x = V(l)·b, the V-cycle from level l with zero initial guess.
     fn vcycle(&self, l: usize, b: &[f64], x: &mut [f64]) {
         let lev = &self.levels[l];
