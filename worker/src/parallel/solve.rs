@@ -678,3 +678,41 @@ impl LevelSolver {
         &self.mesh
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::comm::SingleRank;
+    use crate::laplace;
+
+    /// On one rank the distributed solve is the serial solver's V-cycle-preconditioned CG from
+    /// another initial guess: the same potential to the solver tolerance.
+    #[test]
+    fn one_rank_agrees_with_the_serial_solver() {
+        let mesh = laplace::distorted_box([8, 8, 12], [1.0, 1.0, 2.5], 0.1);
+        let layout = Layout { level: 0, e: [8, 8, 12] };
+        for boundary in [Boundary::Dirichlet, Boundary::Neumann] {
+            let lp = LaplaceParams { boundary, ..LaplaceParams::default() };
+            let want = laplace::solve(&mesh, &lp).unwrap();
+            let params = SolveParams { laplace: lp, ..SolveParams::default() };
+            let solver = setup(&SingleRank, layout, mesh.clone(), &params).unwrap();
+            let (got, info) = solver.solve(&SingleRank).unwrap();
+            let scale = want.values.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            let diff = got.iter().zip(&want.values).fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+            assert!(diff <= 1e-6 * scale, "{boundary:?}: {diff:e}");
+            assert!(info.residual <= 1e-10 && info.iterations > 0);
+            let (ghosted, offset) = solver.ghosts(&SingleRank, &got, 4, info);
+            assert_eq!((offset, ghosted.values), ([0; 3], got));
+        }
+    }
+
+    #[test]
+    fn boxes_grow_and_clip() {
+        let l = Layout { level: 1, e: [4, 4, 6] };
+        assert_eq!(l.nodes(), [9, 9, 13]);
+        assert_eq!(l.own(7), [[4, 8], [4, 8], [6, 12]]);
+        assert_eq!(l.grown(0, [2, 2, 1]), [[0, 6], [0, 6], [0, 7]]);
+        assert_eq!(intersect(&l.own(0), &l.own(7)), Some([[4, 4], [4, 4], [6, 6]]));
+        assert_eq!(intersect(&[[0, 1], [0, 1], [0, 1]], &[[2, 3], [0, 1], [0, 1]]), None);
+    }
+}
