@@ -282,13 +282,18 @@ impl Default for OutputSpec {
 pub enum Integrator {
     /// Explicit Euler, as in the seed.
     Euler,
-    /// Classical fourth-order Runge–Kutta (the default).
-    #[default]
+    /// Classical fourth-order Runge–Kutta at the fixed step `step` (the reference).
     Rk4,
-    /// Dormand–Prince 5(4) with error-controlled steps (tolerance 1/1000 of the fiber
-    /// element length, steps up to one element edge, `step` the smallest); also `adaptive`.
+    /// Dormand–Prince 5(4) with error-controlled steps that stop at element faces
+    /// (tolerance 10⁻⁵ of the fiber element length, steps up to one element edge, `step` the
+    /// smallest); also `adaptive`.
     #[serde(alias = "adaptive")]
     Rk45,
+    /// The default: RK4 at `step` where a step meets an element face, the surface or an end
+    /// plane, error-controlled Dormand–Prince steps of several `step` inside elements
+    /// (tolerance 10⁻⁵ of the fiber element length) — RK4's fibers, several times faster.
+    #[default]
+    Hybrid,
 }
 
 /// Boundary conditions of the potential-flow problem [seed Eq. 1.9–1.10].
@@ -382,7 +387,7 @@ impl Default for FiberSpec {
             z_range: [72.0, 220.0],
             fibers: 9,
             fine: 0,
-            integrator: Integrator::Rk4,
+            integrator: Integrator::Hybrid,
             step: 0.01,
             boundary: FlowBoundary::Dirichlet,
             // The original's settings_generate.py default; measured on the biceps, 17 × 17:

@@ -48,10 +48,13 @@ pub fn time<T>(
 }
 
 /// The serial fiber job (Alg. 2) with `fibers` × `fibers` fibers on `spec`'s surface and
-/// z-range, once with RK4 at the seed's h = 0.01 and once with the error-controlled
-/// integrator (whole jobs in memory, files not written), and a row comparing the two
-/// integrators' key fibers on the same mesh and flow (deviation in fiber element lengths).
+/// z-range with each integrator (whole jobs in memory, files not written; `repeat` runs, the
+/// fastest counts on a shared machine), and rows comparing the integrators' key fibers on the
+/// same mesh and flow with the reference, RK4 at the seed's h = 0.01 (deviation in fiber
+/// element lengths, max over all points of all fibers and mean). RK4 at h/4 shows the
+/// reference's own error: first order across the element faces, where the gradient jumps.
 pub fn fibers(spec: &JobSpec, fibers: usize, repeat: usize) -> Vec<BenchRow> {
+    use crate::fiber_pipeline::Candidate;
     use myomesh_proto::spec::Integrator;
     let mut rows = Vec::new();
     let surface = match job::load_surface(spec, Path::new(".")) {
@@ -62,30 +65,35 @@ pub fn fibers(spec: &JobSpec, fibers: usize, repeat: usize) -> Vec<BenchRow> {
         }
     };
     let base = spec.fibers.clone().unwrap_or_default();
-    for integrator in [Integrator::Rk4, Integrator::Rk45] {
+    let label = |i: Integrator| match i {
+        Integrator::Hybrid => "hybrid (default)",
+        Integrator::Rk4 => "rk4 h = 0.01",
+        Integrator::Rk45 => "rk45",
+        Integrator::Euler => "euler",
+    };
+    for integrator in [Integrator::Hybrid, Integrator::Rk4, Integrator::Rk45] {
         let fs = myomesh_proto::spec::FiberSpec { fibers, integrator, ..base.clone() };
         let name = format!(
             "fibers {fibers}×{fibers} {} (z {}…{})",
-            match integrator {
-                Integrator::Rk4 => "rk4 h = 0.01",
-                Integrator::Rk45 => "rk45",
-                Integrator::Euler => "euler",
-            },
+            label(integrator),
             fs.z_range[0],
             fs.z_range[1]
         );
+        let runs = if integrator == Integrator::Hybrid { repeat } else { 1 };
         rows.push(time(
             &name,
-            repeat,
+            runs,
             || crate::fiber_pipeline::fibers3d(&surface, &spec.mesh, &fs, &Silent),
             |r| match r {
                 Ok(r) => {
                     let q = crate::fibers::quality(&r.with_boundary);
-                    let trace =
-                        r.stage_seconds.iter().find(|s| s.0 == "trace").map_or(0.0, |s| s.1);
+                    let stages: Vec<String> =
+                        r.stage_seconds.iter().map(|(n, s)| format!("{n} {s:.2}")).collect();
                     format!(
-                        "trace {trace:.2} s; {} folded, {} degenerate quads",
-                        q.sections.folded_quads, q.sections.degenerate_quads
+                        "{}; {} folded, {} degenerate quads",
+                        stages.join(", "),
+                        q.sections.folded_quads,
+                        q.sections.degenerate_quads
                     )
                 }
                 Err(e) => format!("failed: {e}"),
@@ -93,21 +101,45 @@ pub fn fibers(spec: &JobSpec, fibers: usize, repeat: usize) -> Vec<BenchRow> {
         ));
     }
     let fs = myomesh_proto::spec::FiberSpec { fibers, ..base };
+    let h = fs.step;
+    let candidates = [
+        Candidate { label: "hybrid".into(), integrator: Integrator::Hybrid, step: h },
+        Candidate { label: "rk45".into(), integrator: Integrator::Rk45, step: h },
+        Candidate {
+            label: format!("rk4 h = {}", h / 4.0),
+            integrator: Integrator::Rk4,
+            step: h / 4.0,
+        },
+    ];
     let start = Instant::now();
-    let c = crate::fiber_pipeline::compare_integrators(&surface, &spec.mesh, &fs);
+    let c = crate::fiber_pipeline::compare_integrators(&surface, &spec.mesh, &fs, &candidates);
     let t = start.elapsed().as_secs_f64();
-    let note = match c {
-        Ok(c) => format!(
-            "trace rk4 {:.2} s vs rk45 {:.2} s; {} fibers: deviation max {:.3} %, mean {:.4} % of the element length",
-            c.rk4_seconds,
-            c.rk45_seconds,
-            c.compared,
-            100.0 * c.max_deviation,
-            100.0 * c.mean_deviation
-        ),
-        Err(e) => format!("failed: {e}"),
-    };
-    rows.push(BenchRow { name: "rk45 vs rk4 key fibers".into(), min: t, median: t, max: t, note });
+    match c {
+        Ok(list) => {
+            for c in list {
+                let note = format!(
+                    "trace {:.2} s vs rk4 h = {h} {:.2} s; {} fibers: deviation max {:.3} %, mean {:.4} % of the element length",
+                    c.seconds,
+                    c.reference_seconds,
+                    c.compared,
+                    100.0 * c.max_deviation,
+                    100.0 * c.mean_deviation
+                );
+                let name = format!("{} vs rk4 h = {h} key fibers", c.label);
+                rows.push(BenchRow {
+                    name,
+                    min: c.seconds,
+                    median: c.seconds,
+                    max: c.seconds,
+                    note,
+                });
+            }
+        }
+        Err(e) => {
+            let note = format!("failed: {e}");
+            rows.push(BenchRow { name: "integrators".into(), min: t, median: t, max: t, note });
+        }
+    }
     rows
 }
 

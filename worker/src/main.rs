@@ -87,10 +87,13 @@ enum Command {
         /// m: fine fibers interpolated between traced key fibers ((m+1) must divide N−1).
         #[arg(long, default_value_t = 0)]
         fine: usize,
-        /// Streamline integrator: euler (the seed's), rk4 (default, fixed step --step), or rk45
-        /// (alias adaptive: Dormand–Prince 5(4), error-controlled steps up to one element edge,
-        /// tolerance 1e-5 of the fiber element length, --step the smallest step; about 4× faster).
-        #[arg(long, default_value = "rk4", value_parser = parse_integrator)]
+        /// Streamline integrator: hybrid (default: RK4 at --step where a step meets an element
+        /// face, the surface or an end plane, error-controlled Dormand–Prince steps of several
+        /// --step inside elements, tolerance 1e-5 of the fiber element length — RK4's fibers,
+        /// several times faster), rk4 (fixed step --step everywhere, the reference), euler (the
+        /// seed's), or rk45 (alias adaptive: Dormand–Prince 5(4) with steps that stop at element
+        /// faces; more accurate across faces than RK4 at h = 0.01, so not RK4's fibers).
+        #[arg(long, default_value = "hybrid", value_parser = parse_integrator)]
         integrator: Integrator,
         /// Integration step in surface units (the seed: 0.01).
         #[arg(long, default_value_t = 0.01)]
@@ -316,8 +319,9 @@ enum Command {
         /// Runs per workload.
         #[arg(long, default_value_t = 10)]
         repeat: usize,
-        /// Also time the serial fiber job with N × N fibers on z 72…220 (RK4 at h = 0.01 and
-        /// rk45, once each) and compare the two integrators' fibers.
+        /// Also time the serial fiber job with N × N fibers on z 72…220 (the default hybrid
+        /// integrator --repeat times, RK4 at h = 0.01 and rk45 once each) and compare each
+        /// integrator's fibers (and RK4's at h/4) with RK4's at h = 0.01.
         #[arg(long, value_name = "N")]
         fibers: Option<usize>,
     },
@@ -456,7 +460,8 @@ fn parse_integrator(s: &str) -> Result<Integrator, String> {
         "euler" => Ok(Integrator::Euler),
         "rk4" => Ok(Integrator::Rk4),
         "rk45" | "adaptive" => Ok(Integrator::Rk45),
-        _ => Err(format!("{s:?}: use euler, rk4 or rk45 (adaptive)")),
+        "hybrid" => Ok(Integrator::Hybrid),
+        _ => Err(format!("{s:?}: use hybrid, rk4, euler or rk45 (adaptive)")),
     }
 }
 
@@ -765,7 +770,7 @@ fn run(cli: &Cli) -> Result<()> {
                 rows.extend(myomesh_worker::bench::surface_repair(a, Some(surface), *repeat));
             }
             if let Some(n) = fibers {
-                rows.extend(myomesh_worker::bench::fibers(&spec, *n, 1));
+                rows.extend(myomesh_worker::bench::fibers(&spec, *n, *repeat));
             }
             println!("{}", myomesh_worker::bench::table(&rows));
             if *laplace {

@@ -205,28 +205,39 @@ pub fn fibers3d(
     })
 }
 
-/// RK4 at the seed's h against the error-controlled integrator on the same mesh, flow and
-/// seeds (the `bench` row): wall times of tracing and the deviation of the sampled fibers.
+/// One integrator's key fibers against the reference's (RK4 at the seed's h) on the same
+/// mesh, flow and seeds (the `bench` rows).
 #[derive(Debug, Clone, PartialEq)]
 pub struct TraceComparison {
-    pub rk4_seconds: f64,
-    pub rk45_seconds: f64,
+    /// What was compared with the reference, e.g. "hybrid" or "rk4 h = 0.0025".
+    pub label: String,
+    pub reference_seconds: f64,
+    pub seconds: f64,
     /// Fibers traced to both ends by both integrators, and compared.
     pub compared: usize,
-    /// Largest and mean distance between corresponding fiber points, in fiber element
-    /// lengths.
+    /// Largest and mean distance between corresponding fiber points (same z level), in fiber
+    /// element lengths.
     pub max_deviation: f64,
     pub mean_deviation: f64,
 }
 
-/// Traces the key fibers of `spec` with RK4 at h = `spec.step` and with
-/// [`Integrator::Rk45`], and compares the fibers (sampled at the fiber levels) that both
-/// traced to both end planes.
+/// An integrator and step to compare with the reference in [`compare_integrators`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Candidate {
+    pub label: String,
+    pub integrator: Integrator,
+    pub step: f64,
+}
+
+/// Traces the key fibers of `spec` with RK4 at h = `spec.step` (the reference) and with each
+/// candidate, and compares the fibers (sampled at the fiber levels) that both traced to both
+/// end planes.
 pub fn compare_integrators(
     surface: &Surface,
     mesh: &MeshSpec,
     spec: &FiberSpec,
-) -> Result<TraceComparison, FiberError> {
+    candidates: &[Candidate],
+) -> Result<Vec<TraceComparison>, FiberError> {
     let progress = crate::progress::Silent;
     let key_n = (spec.fibers - 1) / (spec.fine + 1) + 1;
     let mesh_spec = MeshSpec { z_range: spec.z_range, ..mesh.clone() };
@@ -236,14 +247,32 @@ pub fn compare_integrators(
     let n_points =
         fibers::points_for_element_length(spec.z_range[0], spec.z_range[1], spec.element_length);
     let mid_ring = mid_section(surface, &m.mesh, mesh.multiple_loops)?;
-    let run = |integrator| {
-        let s = FiberSpec { integrator, ..spec.clone() };
+    let run = |integrator, step| {
+        let s = FiberSpec { integrator, step, ..spec.clone() };
         let t = Instant::now();
         let r = key_fibers(&m.mesh, &potential, &s, key_n, n_points, &mid_ring, &progress);
         r.map(|(k, _)| (k, t.elapsed().as_secs_f64()))
     };
-    let (a, ta) = run(Integrator::Rk4)?;
-    let (b, tb) = run(Integrator::Rk45)?;
+    let (a, ta) = run(Integrator::Rk4, spec.step)?;
+    let mut out = Vec::new();
+    for c in candidates {
+        let (b, tb) = run(c.integrator, c.step)?;
+        let d = deviation(&a, &b, key_n, spec.element_length);
+        out.push(TraceComparison {
+            label: c.label.clone(),
+            reference_seconds: ta,
+            seconds: tb,
+            compared: d.0,
+            max_deviation: d.1,
+            mean_deviation: d.2,
+        });
+    }
+    Ok(out)
+}
+
+/// (fibers compared, max, mean) distance between the interior key fibers of `a` and `b`
+/// that both traced to both end planes, in units of `length`.
+fn deviation(a: &KeyGrid, b: &KeyGrid, key_n: usize, length: f64) -> (usize, f64, f64) {
     let both = |t: &(Termination, Termination)| {
         t.0 == Termination::ReachedEnd && t.1 == Termination::ReachedEnd
     };
@@ -260,20 +289,14 @@ pub fn compare_integrators(
             }
             compared += 1;
             for (p, q) in a.grid.fiber(i, j).iter().zip(b.grid.fiber(i, j)) {
-                let d = (p - q).norm() / spec.element_length;
+                let d = (p - q).norm() / length;
                 max = max.max(d);
                 sum += d;
                 count += 1;
             }
         }
     }
-    Ok(TraceComparison {
-        rk4_seconds: ta,
-        rk45_seconds: tb,
-        compared,
-        max_deviation: max,
-        mean_deviation: sum / count.max(1) as f64,
-    })
+    (compared, max, sum / count.max(1) as f64)
 }
 
 struct KeyGrid {
@@ -354,7 +377,6 @@ fn key_fibers(
     if seeds.is_empty() {
         return Ok((KeyGrid { grid, terminations }, stats));
     }
-    progress.report(Stage::Trace, 0, seeds.len());
     let order = match potential.element {
         Element::Q1 => Order::Q1,
         Element::Q2 => Order::Q2,
@@ -374,6 +396,7 @@ fn key_fibers(
             Integrator::Euler => trace::Integrator::Euler,
             Integrator::Rk4 => trace::Integrator::Rk4,
             Integrator::Rk45 => trace::Integrator::Rk45,
+            Integrator::Hybrid => trace::Integrator::Hybrid,
         },
         adaptive: trace::AdaptiveParams::for_element_length(spec.element_length),
         step: spec.step,
@@ -381,7 +404,10 @@ fn key_fibers(
         seed_grid: Some((inner, inner)),
         ..TraceParams::default()
     };
-    let mut lines = trace::trace(field.as_ref(), &seeds, &params)?;
+    let mut lines = match trace::trace_with_progress(field.as_ref(), &seeds, &params, progress) {
+        Err(trace::TraceError::Cancelled) => return Err(FiberError::Cancelled),
+        r => r?,
+    };
     stats.global_searches = lines.stats.global_searches as usize;
     stats.completed = trace::complete_from_neighbours(
         &mut lines.lines,
@@ -934,5 +960,29 @@ mod tests {
             ran += 1;
         }
         assert!(ran >= 3, "only {ran} shapes meshed");
+    }
+
+    /// The default (hybrid) integrator's key fibers on a small generated muscle differ from
+    /// RK4's at the same h by far less than 1 % of the fiber element length, in fewer steps.
+    #[test]
+    fn hybrid_fibers_match_rk4_within_a_percent_of_the_element_length() {
+        let shape = MuscleShape::named("fusiform").expect("shape");
+        let surface = shape.surface(Resolution::default());
+        let l = shape.length;
+        let spec = FiberSpec {
+            z_range: [0.3 * l, 0.7 * l],
+            fibers: 7,
+            step: 0.05,
+            element_length: 0.5,
+            ..FiberSpec::default()
+        };
+        assert_eq!(spec.integrator, Integrator::Hybrid, "the default");
+        let c = Candidate { label: "hybrid".into(), integrator: Integrator::Hybrid, step: 0.05 };
+        let r = compare_integrators(&surface, &MeshSpec::default(), &spec, &[c]).unwrap();
+        let r = &r[0];
+        eprintln!("{r:?}");
+        assert_eq!(r.compared, 25, "{r:?}");
+        assert!(r.max_deviation < 0.01, "{r:?}");
+        assert!(r.mean_deviation < 0.001, "{r:?}");
     }
 }

@@ -15,6 +15,8 @@
 //!   planes with the last step clipped onto the plane.
 //! * [`adaptive`]: the Dormand–Prince 5(4) pair with error-controlled steps (at most one
 //!   element edge long) and cubic Hermite dense output.
+//! * [`hybrid`]: RK4's own steps where they straddle element faces, Dormand–Prince steps of
+//!   several h inside elements — RK4's fibers at a fraction of the cost (the fiber default).
 //! * [`complete`]: the seed's repair rule — a streamline that leaves the side shortly
 //!   before an end is completed from up to four neighbouring streamlines.
 //! * [`study`]: Euler vs RK4 error on a field with known (helical) streamlines.
@@ -25,9 +27,11 @@
 //! streamline is traced from its own seed element only.
 
 pub mod field;
+mod trilinear;
 pub mod locate;
 mod integrate;
 pub mod adaptive;
+mod hybrid;
 pub mod complete;
 pub mod study;
 #[cfg(test)]
@@ -42,8 +46,12 @@ pub use locate::NewtonParams;
 pub use study::euler_rk4_study;
 
 use crate::geom::Point3;
+use crate::progress::{Progress, Stage};
 use integrate::{Tracer, TracerStats};
 use locate::{Geometry, Located, SearchStats};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
 
 /// The time-stepping scheme along the normalized field d = ±∇p/|∇p| (arc length steps).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -56,6 +64,10 @@ pub enum Integrator {
     /// ([`adaptive`]): `step` is the first and the smallest step, the local error stays
     /// below [`AdaptiveParams::tolerance`].
     Rk45,
+    /// RK4 at step h where a step meets an element face, the surface or an end plane, and
+    /// error-controlled Dormand–Prince 5(4) steps of several h inside elements ([`hybrid`]):
+    /// the fibers of [`Integrator::Rk4`] (within the tolerance) at a fraction of its cost.
+    Hybrid,
 }
 
 /// The planes that end streamlines: z = `z_bottom` and z = `z_top`, `z_bottom < z_top`.
@@ -69,7 +81,8 @@ pub struct EndPlanes {
 #[derive(Debug, Clone, PartialEq)]
 pub struct TraceParams {
     /// Default [`Integrator::Rk4`]: at equal cost per length it is far more accurate than
-    /// the seed's Euler (see [`euler_rk4_study`]); Euler is kept for comparison.
+    /// the seed's Euler (see [`euler_rk4_study`]); Euler is kept for comparison. The fiber
+    /// jobs choose [`Integrator::Hybrid`] (the job spec's default): RK4's fibers, faster.
     pub integrator: Integrator,
     /// Step width h in mesh units (arc length per step). Default 0.01, the seed's [1.4.6].
     pub step: f64,
@@ -99,7 +112,8 @@ pub struct TraceParams {
     pub clip_iterations: usize,
     /// Clipping stops when |z − plane| ≤ `clip_tol`·h. Default 1e-12.
     pub clip_tol: f64,
-    /// Tolerance, step limits and output spacing of [`Integrator::Rk45`].
+    /// Tolerance, step limits and output spacing of [`Integrator::Rk45`] and of the long
+    /// steps of [`Integrator::Hybrid`].
     pub adaptive: AdaptiveParams,
 }
 
@@ -210,6 +224,9 @@ pub enum TraceError {
     InvalidParam { name: &'static str, value: f64, why: &'static str },
     #[error("seed {index} is not finite")]
     NonFiniteSeed { index: usize },
+    /// The job was cancelled while tracing (`Progress::cancelled`).
+    #[error("cancelled")]
+    Cancelled,
     #[error("{lines} streamlines do not fill a {nx}×{ny} seed grid")]
     GridMismatch { lines: usize, nx: usize, ny: usize },
 }
@@ -226,6 +243,22 @@ pub fn trace(
     field: &dyn GradientField,
     seeds: &[Point3],
     params: &TraceParams,
+) -> Result<Streamlines, TraceError> {
+    trace_with_progress(field, seeds, params, &crate::progress::Silent)
+}
+
+/// Seconds between two progress reports of [`trace_with_progress`] (the service promises a
+/// report at least every second for long stages).
+const PROGRESS_INTERVAL: f64 = 0.25;
+
+/// [`trace`] that reports [`Stage::Trace`] progress (streamlines done of all) at least every
+/// [`PROGRESS_INTERVAL`] seconds while the worker threads run, and stops early with
+/// [`TraceError::Cancelled`] once `progress.cancelled()` turns true.
+pub fn trace_with_progress(
+    field: &dyn GradientField,
+    seeds: &[Point3],
+    params: &TraceParams,
+    progress: &dyn Progress,
 ) -> Result<Streamlines, TraceError> {
     validate(params)?;
     let geom = Geometry::new(field.mesh(), field.order())?;
@@ -250,36 +283,47 @@ pub fn trace(
         t => t,
     };
     let chunk = located.len().div_ceil(threads.max(1)).max(1);
+    let cancel = AtomicBool::new(false);
+    let (done_tx, done_rx) = mpsc::channel::<()>();
     let results: Vec<(Vec<Streamline>, TracerStats)> = std::thread::scope(|s| {
         let handles: Vec<_> = located
             .chunks(chunk)
             .enumerate()
             .map(|(c, part)| {
                 let geom = &geom;
+                let cancel = &cancel;
+                let done = done_tx.clone();
                 s.spawn(move || {
                     let near = params.step <= geom.min_edge;
                     let stats = TracerStats::default();
                     let mut t = Tracer { geom, field, params, planes, near, stats };
-                    let lines = part
-                        .iter()
-                        .enumerate()
-                        .map(|(q, loc)| {
-                            let index = c * chunk + q;
-                            match loc {
-                                Some(l) => t.streamline(l, index),
-                                None => outside(seeds[index], index),
-                            }
-                        })
-                        .collect();
+                    let mut lines = Vec::with_capacity(part.len());
+                    for (q, loc) in part.iter().enumerate() {
+                        if cancel.load(Ordering::Relaxed) {
+                            break;
+                        }
+                        let index = c * chunk + q;
+                        lines.push(match loc {
+                            Some(l) => t.streamline(l, index),
+                            None => outside(seeds[index], index),
+                        });
+                        // The receiver outlives the threads; a send cannot fail here.
+                        let _ = done.send(());
+                    }
                     (lines, t.stats)
                 })
             })
             .collect();
+        drop(done_tx);
+        watch(&done_rx, located.len(), progress, &cancel);
         handles
             .into_iter()
             .map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
             .collect()
     });
+    if cancel.load(Ordering::Relaxed) {
+        return Err(TraceError::Cancelled);
+    }
     let mut stats = TraceStats {
         seed_global_searches: seed_stats.global_searches,
         seeds_outside: (0..located.len()).filter(|&i| located[i].is_none()).collect(),
@@ -299,6 +343,32 @@ pub fn trace(
         stats.face_crossings += st.face_crossings;
     }
     Ok(Streamlines { lines, stats })
+}
+
+/// Counts finished streamlines as the worker threads announce them and reports the count
+/// every [`PROGRESS_INTERVAL`] seconds and at the end; raises `cancel` when the job is
+/// cancelled. Returns when every worker has finished (all senders dropped).
+fn watch(done: &mpsc::Receiver<()>, total: usize, progress: &dyn Progress, cancel: &AtomicBool) {
+    let interval = Duration::from_secs_f64(PROGRESS_INTERVAL);
+    let mut count = 0;
+    let mut next = Instant::now() + interval;
+    progress.report(Stage::Trace, 0, total);
+    loop {
+        let wait = next.saturating_duration_since(Instant::now());
+        match done.recv_timeout(wait) {
+            Ok(()) => count += 1,
+            Err(mpsc::RecvTimeoutError::Timeout) => {}
+            Err(mpsc::RecvTimeoutError::Disconnected) => break,
+        }
+        if Instant::now() >= next {
+            progress.report(Stage::Trace, count, total);
+            if progress.cancelled() {
+                cancel.store(true, Ordering::Relaxed);
+            }
+            next = Instant::now() + interval;
+        }
+    }
+    progress.report(Stage::Trace, count, total);
 }
 
 fn validate(p: &TraceParams) -> Result<(), TraceError> {

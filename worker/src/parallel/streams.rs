@@ -473,6 +473,7 @@ fn trace_stage(
                 Integrator::Euler => trace::Integrator::Euler,
                 Integrator::Rk4 => trace::Integrator::Rk4,
                 Integrator::Rk45 => trace::Integrator::Rk45,
+                Integrator::Hybrid => trace::Integrator::Hybrid,
             },
             adaptive: trace::AdaptiveParams::for_element_length(ctx.spec.element_length),
             step: ctx.spec.step,

@@ -25,13 +25,16 @@ use super::integrate::Tracer;
 use super::locate::Located;
 use crate::geom::{Point3, Vector3};
 
-/// Tunables of the error-controlled integrator.
+/// Tunables of the error-controlled integrators ([`Integrator::Rk45`](super::Integrator::Rk45)
+/// and the long steps of [`Integrator::Hybrid`](super::Integrator::Hybrid)).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AdaptiveParams {
-    /// Largest accepted local error |e| per step, mesh units. Default 1e-4: 1/1000 of the
-    /// biceps fiber element length 0.1 mm (the pipeline sets it from the element length,
-    /// [`AdaptiveParams::for_element_length`]); measured on the biceps 33 × 33, the fibers then
-    /// differ from RK4 at h = 0.01 by well under 1 % of the element length.
+    /// Largest accepted local error |e| per step (the embedded estimate), mesh units.
+    /// Default 1e-4. The fiber stages set it from the fiber element length L
+    /// ([`AdaptiveParams::for_element_length`]): 10⁻⁵ L per step, so that even a few hundred
+    /// long steps per fiber, their errors added up, stay below 1 % of L (measured on the biceps
+    /// 33 × 33: the hybrid fibers differ from RK4's at h = 0.01 by well under that, see the
+    /// README).
     pub tolerance: f64,
     /// Largest step, mesh units; `None`: the shortest edge of the element the step starts in,
     /// so that a step never skips an element and point location stays local.
@@ -77,7 +80,7 @@ impl AdaptiveParams {
 
 /// Rows a₂ … a₇ of the Dormand–Prince matrix (nodes c = 1/5, 3/10, 4/5, 8/9, 1, 1 are the
 /// row sums); row 7 is b, the fifth-order weights (FSAL).
-const A: [[f64; 6]; 6] = [
+pub(super) const A: [[f64; 6]; 6] = [
     [1.0 / 5.0, 0.0, 0.0, 0.0, 0.0, 0.0],
     [3.0 / 40.0, 9.0 / 40.0, 0.0, 0.0, 0.0, 0.0],
     [44.0 / 45.0, -56.0 / 15.0, 32.0 / 9.0, 0.0, 0.0, 0.0],
@@ -87,7 +90,7 @@ const A: [[f64; 6]; 6] = [
 ];
 
 /// b − b̂: the error weights of k₁ … k₇.
-const E: [f64; 7] = [
+pub(super) const E: [f64; 7] = [
     71.0 / 57600.0,
     0.0,
     -71.0 / 16695.0,
@@ -362,11 +365,11 @@ impl Tracer<'_> {
 
 /// The cubic Hermite interpolant x(σ), σ ∈ [0, 1], with x(0) = x0, x(1) = x1, x'(0) = t0,
 /// x'(1) = t1 (tangents already scaled by the step).
-struct Hermite {
-    x0: Point3,
-    x1: Point3,
-    t0: Vector3,
-    t1: Vector3,
+pub(super) struct Hermite {
+    pub x0: Point3,
+    pub x1: Point3,
+    pub t0: Vector3,
+    pub t1: Vector3,
 }
 
 impl Hermite {
@@ -380,7 +383,7 @@ impl Hermite {
     }
 
     /// Appends the interior points σ = j/m, 0 < j/m < `upto`, with m = ⌈h/spacing⌉.
-    fn fill(&self, pts: &mut Vec<Point3>, upto: f64, h: f64, spacing: f64) {
+    pub(super) fn fill(&self, pts: &mut Vec<Point3>, upto: f64, h: f64, spacing: f64) {
         let m = (h / spacing).ceil().max(1.0) as usize;
         for j in 1..m {
             let s = j as f64 / m as f64;

@@ -8,6 +8,7 @@
 //! exactly by either basis on any (even distorted) mesh, because Σ N_c = 1 and
 //! Σ N_c X_c = x(ξ); so ∇p = a exactly.
 
+use super::trilinear::{self, Trilinear};
 use crate::geom::{Point3, Vector3};
 use crate::stack::HexMesh;
 
@@ -108,6 +109,9 @@ impl GradientField for SolutionGradient<'_> {
         self.order
     }
     fn gradient(&self, cell: [usize; 3], xi: [f64; 3]) -> Vector3 {
+        if self.order == Order::Q1 {
+            return self.gradient_q1(cell, xi);
+        }
         let Some(b) = ElementBasis::new(self.mesh, self.order, cell, xi) else {
             return Vector3::repeat(f64::NAN);
         };
@@ -119,6 +123,29 @@ impl GradientField for SolutionGradient<'_> {
             }
         }
         let j = b.jacobian(self.mesh);
+        let jt = [0, 1, 2].map(|r| [0, 1, 2].map(|s| j[s][r]));
+        match solve3(&jt, g_xi) {
+            Some(g) => Vector3::new(g[0], g[1], g[2]),
+            None => Vector3::repeat(f64::NAN),
+        }
+    }
+}
+
+impl SolutionGradient<'_> {
+    /// [`GradientField::gradient`] on a trilinear cell through the [`Trilinear`] kernel.
+    fn gradient_q1(&self, cell: [usize; 3], xi: [f64; 3]) -> Vector3 {
+        let Some(e) = Trilinear::new(self.mesh, cell) else {
+            return Vector3::repeat(f64::NAN);
+        };
+        let (_, dn) = trilinear::basis(xi);
+        let mut g_xi = [0.0; 3];
+        for c in 0..8 {
+            let u = self.values[e.nodes[c]];
+            for s in 0..3 {
+                g_xi[s] += u * dn[c][s];
+            }
+        }
+        let j = e.jacobian_with(&dn);
         let jt = [0, 1, 2].map(|r| [0, 1, 2].map(|s| j[s][r]));
         match solve3(&jt, g_xi) {
             Some(g) => Vector3::new(g[0], g[1], g[2]),
@@ -158,6 +185,13 @@ impl GradientField for NodalGradientField<'_> {
         self.order
     }
     fn gradient(&self, cell: [usize; 3], xi: [f64; 3]) -> Vector3 {
+        if self.order == Order::Q1 {
+            let Some(e) = Trilinear::new(self.mesh, cell) else {
+                return Vector3::repeat(f64::NAN);
+            };
+            let (n, _) = trilinear::basis(xi);
+            return (0..8).map(|c| self.gradients[e.nodes[c]] * n[c]).sum();
+        }
         match ElementBasis::new(self.mesh, self.order, cell, xi) {
             Some(b) => (0..b.n).map(|c| self.gradients[b.nodes[c]] * b.value[c]).sum(),
             None => Vector3::repeat(f64::NAN),
@@ -194,8 +228,8 @@ impl<F: Fn(Point3) -> Vector3 + Sync> GradientField for AnalyticField<'_, F> {
         Order::Q1
     }
     fn gradient(&self, cell: [usize; 3], xi: [f64; 3]) -> Vector3 {
-        match ElementBasis::new(self.mesh, Order::Q1, cell, xi) {
-            Some(b) => (self.f)(b.point(self.mesh)),
+        match Trilinear::new(self.mesh, cell) {
+            Some(e) => (self.f)(e.point(xi)),
             None => Vector3::repeat(f64::NAN),
         }
     }

@@ -47,48 +47,49 @@ impl Tracer<'_> {
     /// One branch along `sign`·∇p: the points after the seed and why it ended. Every
     /// point lies in the mesh; the last one of a `ReachedEnd` branch lies on an end plane.
     fn branch(&mut self, seed: &Located, sign: f64) -> (Vec<Point3>, Termination) {
-        if self.params.integrator == Integrator::Rk45 {
-            return self.branch_adaptive(seed, sign);
+        match self.params.integrator {
+            Integrator::Rk45 => return self.branch_adaptive(seed, sign),
+            Integrator::Hybrid => return self.branch_hybrid(seed, sign),
+            Integrator::Euler | Integrator::Rk4 => {}
         }
         let mut cur = *seed;
         let mut pts = Vec::new();
         for _ in 0..self.params.max_steps {
-            let k1 = match self.direction(&cur, sign) {
-                Ok(d) => d,
+            match self.fixed_step(&cur, sign, &mut pts) {
+                Ok(next) => cur = next,
                 Err(t) => return (pts, t),
-            };
-            let next = match self.advance(&cur, k1, self.params.step, sign) {
-                Ok(p) => p,
-                Err(t) => return (pts, t),
-            };
-            self.stats.steps += 1;
-            if let Some(plane) = self.crossed_plane(cur.x, next) {
-                return match self.clip(&cur, k1, sign, next, plane) {
-                    Ok(end) => {
-                        if end != cur.x {
-                            pts.push(end);
-                        }
-                        (pts, Termination::ReachedEnd)
-                    }
-                    Err(t) => (pts, t),
-                };
-            }
-            let hint = (cur.cell, cur.xi);
-            match self.geom.locate(
-                next,
-                hint,
-                self.near,
-                &self.params.newton,
-                &mut self.stats.search,
-            ) {
-                Some(loc) => {
-                    pts.push(next);
-                    cur = loc;
-                }
-                None => return (pts, Termination::LeftDomain),
             }
         }
         (pts, Termination::MaxSteps)
+    }
+
+    /// One Euler or RK4 step of the fixed step h from `cur`: the new point is appended and
+    /// returned located, or the branch ends (on the end plane, with the clipped point
+    /// appended, or where the point left the mesh).
+    pub(super) fn fixed_step(
+        &mut self,
+        cur: &Located,
+        sign: f64,
+        pts: &mut Vec<Point3>,
+    ) -> Result<Located, Termination> {
+        let k1 = self.direction(cur, sign)?;
+        let next = self.advance(cur, k1, self.params.step, sign)?;
+        self.stats.steps += 1;
+        if let Some(plane) = self.crossed_plane(cur.x, next) {
+            let end = self.clip(cur, k1, sign, next, plane)?;
+            if end != cur.x {
+                pts.push(end);
+            }
+            return Err(Termination::ReachedEnd);
+        }
+        let hint = (cur.cell, cur.xi);
+        match self.geom.locate(next, hint, self.near, &self.params.newton, &mut self.stats.search) {
+            Some(loc) => {
+                pts.push(next);
+                Ok(loc)
+            }
+            None => Err(Termination::LeftDomain),
+        }
     }
 
     /// The unit direction d = sign·∇p/|∇p| at a located point; `Stagnation` if
@@ -118,7 +119,7 @@ impl Tracer<'_> {
         sign: f64,
     ) -> Result<Point3, Termination> {
         let euler = cur.x + k1 * h;
-        if self.params.integrator != Integrator::Rk4 || h == 0.0 {
+        if self.params.integrator == Integrator::Euler || h == 0.0 {
             return Ok(euler);
         }
         let mut ks = [k1; 4];

@@ -4,6 +4,7 @@
 //! over all elements (counted: the seed says this happens only for unsuited step widths).
 
 use super::field::{ElementBasis, FieldError, Order, check_mesh, solve3};
+use super::trilinear::Trilinear;
 use crate::geom::{Point3, Vector3};
 use crate::stack::HexMesh;
 
@@ -148,6 +149,9 @@ impl<'m> Geometry<'m> {
         np: &NewtonParams,
     ) -> ([f64; 3], bool) {
         let tol = np.residual_tol * self.size[self.flat(cell)];
+        if self.order == Order::Q1 {
+            return newton_q1(self.mesh, cell, p, guess, tol, np.max_iterations);
+        }
         let mut xi = guess;
         for it in 0..=np.max_iterations {
             let Some(b) = ElementBasis::new(self.mesh, self.order, cell, xi) else {
@@ -245,6 +249,23 @@ impl<'m> Geometry<'m> {
         (conv && near).then_some(Located { x: p, cell: hint.0, xi })
     }
 
+    /// `p` in element `cell` itself (Newton from `guess`): located (ξ clamped) if ξ lies in
+    /// [−xi_snap, 1 + xi_snap]³, else `Err` with the converged ξ outside (`None` if Newton did
+    /// not converge). No neighbour is searched: for steps that must stay in one element.
+    pub fn in_cell(
+        &self,
+        p: Point3,
+        cell: [usize; 3],
+        guess: [f64; 3],
+        np: &NewtonParams,
+    ) -> Result<Located, Option<[f64; 3]>> {
+        let (xi, conv) = self.newton(cell, p, guess, np);
+        match Self::fit(&xi, conv, np) {
+            Fit::Inside => Ok(Located { x: p, cell, xi: xi.map(|v| v.clamp(0.0, 1.0)) }),
+            _ => Err(conv.then_some(xi)),
+        }
+    }
+
     /// Whether the ξ overshoot from `cell` points through a boundary face of the element
     /// grid, i.e. towards a neighbour that does not exist. Then a point found in none of the
     /// 27 elements has left the mesh through its surface — with a step no longer than the
@@ -324,6 +345,37 @@ impl<'m> Geometry<'m> {
         }
         tolerated
     }
+}
+
+/// [`Geometry::newton`] on a trilinear cell through the [`Trilinear`] kernel (corners
+/// gathered once for all iterations).
+fn newton_q1(
+    mesh: &HexMesh,
+    cell: [usize; 3],
+    p: Point3,
+    guess: [f64; 3],
+    tol: f64,
+    max_iterations: usize,
+) -> ([f64; 3], bool) {
+    let mut xi = guess;
+    let Some(e) = Trilinear::new(mesh, cell) else {
+        return (xi, false);
+    };
+    for it in 0..=max_iterations {
+        let (x, j) = e.point_and_jacobian(xi);
+        let r = x - p;
+        if r.norm() <= tol {
+            return (xi, true);
+        }
+        if it == max_iterations {
+            break;
+        }
+        let Some(d) = solve3(&j, [-r.x, -r.y, -r.z]) else {
+            return (xi, false);
+        };
+        xi = [0, 1, 2].map(|a| (xi[a] + d[a]).clamp(XI_BOX.0, XI_BOX.1));
+    }
+    (xi, false)
 }
 
 /// Widening of element bounding boxes, as a fraction of their diagonal, that surely holds

@@ -508,3 +508,113 @@ fn rk45_agrees_with_rk4_across_element_faces() {
     let steps = (rk45.stats.steps + rk45.stats.rejected_steps, rk4.stats.steps);
     assert!(steps.0 * 5 < steps.1, "{steps:?}");
 }
+
+/// The height-matched distance between two streamlines: the largest distance from a point of
+/// `a` to `b` at the same z (linear on `b`), over the points of `a` every `stride`.
+fn deviation_at_z(a: &Streamline, b: &Streamline, stride: usize) -> f64 {
+    let mut w: f64 = 0.0;
+    for q in a.points.iter().step_by(stride) {
+        let s = b.points.partition_point(|p| p.z < q.z).clamp(1, b.points.len() - 1);
+        let (p0, p1) = (b.points[s - 1], b.points[s]);
+        let t = ((q.z - p0.z) / (p1.z - p0.z)).clamp(0.0, 1.0);
+        w = w.max((p0 + (p1 - p0) * t - q).norm());
+    }
+    w
+}
+
+/// The hybrid integrator on a distorted mesh with a Q1 solution gradient (a kink at every
+/// face): RK4's streamlines at the same h, up to the tolerance, with far fewer field
+/// evaluations — while RK4 at h itself is first order across the faces (its distance to
+/// RK4 at h/8 is far larger than the hybrid's distance to it).
+#[test]
+fn hybrid_reproduces_rk4_across_element_faces() {
+    let m = distort(&box_mesh([10, 10, 20], [1.0, 1.0, 2.0]), 0.2);
+    let p = values(&m, |x| x.z + 0.05 * (3.0 * x.x).sin() * (2.0 * x.y).cos());
+    let field = SolutionGradient::new(&m, Order::Q1, p).unwrap();
+    let seeds = seed_grid(5, 0.2, 0.8, 1.0);
+    let rk4 = trace(&field, &seeds, &params(Integrator::Rk4, 0.01)).unwrap();
+    let a = AdaptiveParams { tolerance: 1e-8, output_spacing: 0.01, ..AdaptiveParams::default() };
+    let hy =
+        trace(&field, &seeds, &TraceParams { adaptive: a, ..params(Integrator::Hybrid, 0.01) })
+            .unwrap();
+    let fine = trace(&field, &seeds, &params(Integrator::Rk4, 0.00125)).unwrap();
+    let (mut to_rk4, mut rk4_error): (f64, f64) = (0.0, 0.0);
+    for ((l4, lh), lf) in rk4.lines.iter().zip(&hy.lines).zip(&fine.lines) {
+        assert!(lh.points.windows(2).all(|w| w[1].z > w[0].z), "z rises monotonically");
+        assert_eq!((lh.down, lh.up), (l4.down, l4.up), "same terminations");
+        if l4.is_complete() {
+            assert_eq!(lh.points.last().unwrap().z, l4.points.last().unwrap().z);
+            to_rk4 = to_rk4.max(deviation_at_z(l4, lh, 1));
+            rk4_error = rk4_error.max(deviation_at_z(lf, l4, 8));
+        }
+    }
+    let evals = (hy.stats.steps, rk4.stats.steps);
+    eprintln!("hybrid vs rk4: {to_rk4:.2e} ({evals:?} steps); rk4 vs rk4 h/8: {rk4_error:.2e}");
+    assert!(to_rk4 < 1e-6, "hybrid vs rk4 {to_rk4:.2e}");
+    assert!(to_rk4 * 20.0 < rk4_error, "{to_rk4:.2e} vs {rk4_error:.2e}");
+    assert!(evals.0 * 4 < evals.1, "{evals:?}");
+}
+
+/// The hybrid integrator on the helix (a smooth field): with a tight tolerance its error is
+/// RK4's near the faces and converges with order ≈ 4 in h; with a loose one it follows the
+/// tolerance.
+#[test]
+fn hybrid_converges_with_rk4_order_on_the_helix() {
+    let run = |h: f64, tol: f64| {
+        let a = AdaptiveParams { tolerance: tol, ..AdaptiveParams::default() };
+        study::helix_error_and_steps(&TraceParams {
+            integrator: Integrator::Hybrid,
+            step: h,
+            adaptive: a,
+            threads: 1,
+            ..TraceParams::default()
+        })
+    };
+    let errs: Vec<(f64, f64)> = [0.1, 0.05, 0.025].iter().map(|&h| (h, run(h, 1e-14).0)).collect();
+    for (h, e) in &errs {
+        eprintln!("hybrid h = {h}: {e:.3e}");
+    }
+    let order = (errs[0].1 / errs[2].1).log2() / 2.0;
+    eprintln!("observed order {order:.2}");
+    assert!(order > 3.5, "order {order}");
+    let (e_loose, steps_loose) = run(0.01, 1e-6);
+    let (e_tight, steps_tight) = run(0.01, 1e-9);
+    eprintln!(
+        "h = 0.01: tol 1e-6 {e_loose:.2e} ({steps_loose} steps), 1e-9 {e_tight:.2e} ({steps_tight})"
+    );
+    assert!(e_loose < 1e-5 && e_tight < 1e-8, "{e_loose:.2e} {e_tight:.2e}");
+    assert!(steps_loose < steps_tight && steps_tight < 283, "{steps_loose} {steps_tight}");
+}
+
+/// Progress: the count reaches the number of streamlines; a cancelled job stops with
+/// `Cancelled`.
+#[test]
+fn tracing_reports_progress_and_stops_when_cancelled() {
+    use crate::progress::{Progress, Stage};
+    use std::sync::Mutex;
+    struct Log(Mutex<Vec<(usize, usize)>>, bool);
+    impl Progress for Log {
+        fn report(&self, stage: Stage, done: usize, total: usize) {
+            assert_eq!(stage, Stage::Trace);
+            self.0.lock().unwrap().push((done, total));
+        }
+        fn cancelled(&self) -> bool {
+            self.1
+        }
+    }
+    let m = box_mesh([5, 5, 9], [1.0, 1.0, 2.0]);
+    let field = SolutionGradient::new(&m, Order::Q1, values(&m, |x| x.z)).unwrap();
+    let seeds = seed_grid(4, 0.1, 0.9, 1.0);
+    let log = Log(Mutex::new(Vec::new()), false);
+    let r = trace_with_progress(&field, &seeds, &params(Integrator::Rk4, 0.01), &log).unwrap();
+    assert_eq!(r.lines.len(), 16);
+    assert_eq!(log.0.lock().unwrap().last(), Some(&(16, 16)));
+    let cancelled = Log(Mutex::new(Vec::new()), true);
+    // Long enough that the first report (after 0.25 s) comes before the end.
+    let slow = TraceParams { threads: 2, ..params(Integrator::Rk4, 0.00002) };
+    let many = seed_grid(10, 0.1, 0.9, 1.0);
+    match trace_with_progress(&field, &many, &slow, &cancelled) {
+        Err(TraceError::Cancelled) => {}
+        other => panic!("{:?}", other.map(|r| r.lines.len())),
+    }
+}
