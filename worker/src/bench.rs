@@ -71,7 +71,13 @@ pub fn fibers(spec: &JobSpec, fibers: usize, repeat: usize) -> Vec<BenchRow> {
         Integrator::Rk45 => "rk45",
         Integrator::Euler => "euler",
     };
-    for integrator in [Integrator::Hybrid, Integrator::Rk4, Integrator::Rk45] {
+    let sweep = std::env::var("MYOMESH_HYBRID_TOLS").is_ok();
+    let jobs: &[Integrator] = if sweep {
+        &[Integrator::Hybrid]
+    } else {
+        &[Integrator::Hybrid, Integrator::Rk4, Integrator::Rk45]
+    };
+    for &integrator in jobs {
         let fs = myomesh_proto::spec::FiberSpec { fibers, integrator, ..base.clone() };
         let name = format!(
             "fibers {fibers}×{fibers} {} (z {}…{})",
@@ -102,15 +108,24 @@ pub fn fibers(spec: &JobSpec, fibers: usize, repeat: usize) -> Vec<BenchRow> {
     }
     let fs = myomesh_proto::spec::FiberSpec { fibers, ..base };
     let h = fs.step;
-    let candidates = [
-        Candidate { label: "hybrid".into(), integrator: Integrator::Hybrid, step: h },
-        Candidate { label: "rk45".into(), integrator: Integrator::Rk45, step: h },
-        Candidate {
-            label: format!("rk4 h = {}", h / 4.0),
-            integrator: Integrator::Rk4,
-            step: h / 4.0,
-        },
+    let cand = |label: String, integrator, step, tol| Candidate {
+        label,
+        integrator,
+        step,
+        hybrid_tolerance: tol,
+    };
+    let mut candidates = vec![
+        cand("hybrid".into(), Integrator::Hybrid, h, None),
+        cand("rk45".into(), Integrator::Rk45, h, None),
+        cand(format!("rk4 h = {}", h / 4.0), Integrator::Rk4, h / 4.0, None),
     ];
+    if let Ok(tols) = std::env::var("MYOMESH_HYBRID_TOLS") {
+        candidates = tols
+            .split(',')
+            .filter_map(|t| t.parse::<f64>().ok())
+            .map(|t| cand(format!("hybrid tol {t:e}"), Integrator::Hybrid, h, Some(t)))
+            .collect();
+    }
     let start = Instant::now();
     let c = crate::fiber_pipeline::compare_integrators(&surface, &spec.mesh, &fs, &candidates);
     let t = start.elapsed().as_secs_f64();

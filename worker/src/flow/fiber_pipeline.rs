@@ -132,7 +132,8 @@ pub fn fibers3d(
     let n_points =
         fibers::points_for_element_length(spec.z_range[0], spec.z_range[1], spec.element_length);
     let mid_ring = mid_section(surface, &m.mesh, mesh.multiple_loops)?;
-    let (key, stats) = key_fibers(&m.mesh, &potential, spec, key_n, n_points, &mid_ring, progress)?;
+    let (key, stats) =
+        key_fibers(&m.mesh, &potential, spec, key_n, n_points, &mid_ring, progress, None)?;
     lap("trace", &mut t);
 
     let mut grid = key.grid;
@@ -227,6 +228,9 @@ pub struct Candidate {
     pub label: String,
     pub integrator: Integrator,
     pub step: f64,
+    /// The hybrid's tolerance per fiber element length; `None`: the default,
+    /// [`trace::adaptive::HYBRID_RELATIVE_TOLERANCE`].
+    pub hybrid_tolerance: Option<f64>,
 }
 
 /// Traces the key fibers of `spec` with RK4 at h = `spec.step` (the reference) and with each
@@ -247,16 +251,16 @@ pub fn compare_integrators(
     let n_points =
         fibers::points_for_element_length(spec.z_range[0], spec.z_range[1], spec.element_length);
     let mid_ring = mid_section(surface, &m.mesh, mesh.multiple_loops)?;
-    let run = |integrator, step| {
+    let run = |integrator, step, tol| {
         let s = FiberSpec { integrator, step, ..spec.clone() };
         let t = Instant::now();
-        let r = key_fibers(&m.mesh, &potential, &s, key_n, n_points, &mid_ring, &progress);
+        let r = key_fibers(&m.mesh, &potential, &s, key_n, n_points, &mid_ring, &progress, tol);
         r.map(|(k, _)| (k, t.elapsed().as_secs_f64()))
     };
-    let (a, ta) = run(Integrator::Rk4, spec.step)?;
+    let (a, ta) = run(Integrator::Rk4, spec.step, None)?;
     let mut out = Vec::new();
     for c in candidates {
-        let (b, tb) = run(c.integrator, c.step)?;
+        let (b, tb) = run(c.integrator, c.step, c.hybrid_tolerance)?;
         let d = deviation(&a, &b, key_n, spec.element_length);
         out.push(TraceComparison {
             label: c.label.clone(),
@@ -334,6 +338,8 @@ fn slice_point(mesh: &HexMesh, s: usize, a: f64, b: f64) -> Point3 {
     Point3::from(q)
 }
 
+// The inputs of one tracing pass; a struct would only be built at the two call sites.
+#[allow(clippy::too_many_arguments)]
 fn key_fibers(
     mesh: &HexMesh,
     potential: &Potential,
@@ -342,6 +348,7 @@ fn key_fibers(
     n_points: usize,
     mid_ring: &[Point2],
     progress: &dyn Progress,
+    hybrid_tolerance: Option<f64>,
 ) -> Result<(KeyGrid, KeyStats), FiberError> {
     let [zb, zt] = spec.z_range;
     let mut grid = FiberGrid::new(k, k, n_points);
@@ -391,6 +398,8 @@ fn key_fibers(
             laplace::nodal_gradient(potential),
         )?),
     };
+    let (len, adaptive) =
+        (spec.element_length, trace::AdaptiveParams::for_element_length(spec.element_length));
     let params = TraceParams {
         integrator: match spec.integrator {
             Integrator::Euler => trace::Integrator::Euler,
@@ -398,7 +407,10 @@ fn key_fibers(
             Integrator::Rk45 => trace::Integrator::Rk45,
             Integrator::Hybrid => trace::Integrator::Hybrid,
         },
-        adaptive: trace::AdaptiveParams::for_element_length(spec.element_length),
+        adaptive: trace::AdaptiveParams {
+            hybrid_tolerance: hybrid_tolerance.map_or(adaptive.hybrid_tolerance, |t| t * len),
+            ..adaptive
+        },
         step: spec.step,
         planes: Some(EndPlanes { z_bottom: zb, z_top: zt }),
         seed_grid: Some((inner, inner)),
@@ -977,7 +989,12 @@ mod tests {
             ..FiberSpec::default()
         };
         assert_eq!(spec.integrator, Integrator::Hybrid, "the default");
-        let c = Candidate { label: "hybrid".into(), integrator: Integrator::Hybrid, step: 0.05 };
+        let c = Candidate {
+            label: "hybrid".into(),
+            integrator: Integrator::Hybrid,
+            step: 0.05,
+            hybrid_tolerance: None,
+        };
         let r = compare_integrators(&surface, &MeshSpec::default(), &spec, &[c]).unwrap();
         let r = &r[0];
         eprintln!("{r:?}");

@@ -36,6 +36,12 @@ pub struct AdaptiveParams {
     /// 33 × 33: the hybrid fibers differ from RK4's at h = 0.01 by well under that, see the
     /// README).
     pub tolerance: f64,
+    /// The same for the long steps of [`Integrator::Hybrid`](super::Integrator::Hybrid), which
+    /// must land on RK4's points near the element faces: RK4's fixed step map is discontinuous
+    /// there (a stage on the other side of a face changes the step by up to h·|Δd|/3), so a
+    /// point off by δ flips a stage with a chance of about δ/h per face. Default 1e-10: with
+    /// ~10⁵ face crossings per 33 × 33 job the expected number of flips stays far below one.
+    pub hybrid_tolerance: f64,
     /// Largest step, mesh units; `None`: the shortest edge of the element the step starts in,
     /// so that a step never skips an element and point location stays local.
     pub max_step: Option<f64>,
@@ -58,6 +64,7 @@ impl Default for AdaptiveParams {
     fn default() -> Self {
         AdaptiveParams {
             tolerance: 1e-4,
+            hybrid_tolerance: 1e-10,
             max_step: None,
             min_step: None,
             output_spacing: 0.05,
@@ -67,16 +74,22 @@ impl Default for AdaptiveParams {
 }
 
 impl AdaptiveParams {
-    /// Tolerance 1e-5 · `length` and output spacing `length`/2 for fibers of element length
-    /// `length`.
+    /// Tolerance 1e-5 · `length`, hybrid tolerance [`HYBRID_RELATIVE_TOLERANCE`] · `length`
+    /// and output spacing `length`/2 for fibers of element length `length`.
     pub fn for_element_length(length: f64) -> AdaptiveParams {
         AdaptiveParams {
             tolerance: 1e-5 * length,
+            hybrid_tolerance: HYBRID_RELATIVE_TOLERANCE * length,
             output_spacing: 0.5 * length,
             ..AdaptiveParams::default()
         }
     }
 }
+
+/// [`AdaptiveParams::hybrid_tolerance`] per fiber element length: 1e-9, i.e. 1e-10 mm for the
+/// biceps' 0.1 mm (see the field's docs for why it is this tight; measured on the biceps
+/// 33 × 33, see the README).
+pub const HYBRID_RELATIVE_TOLERANCE: f64 = 1e-9;
 
 /// Rows a₂ … a₇ of the Dormand–Prince matrix (nodes c = 1/5, 3/10, 4/5, 8/9, 1, 1 are the
 /// row sums); row 7 is b, the fifth-order weights (FSAL).

@@ -93,9 +93,9 @@ impl Tracer<'_> {
                         if let Some(plane) = self.crossed_plane(cur.x, end.x) {
                             self.stats.rejected_steps += 1;
                             mm = shorter(mm, (plane - cur.x.z) / (end.x.z - cur.x.z));
-                        } else if err > ap.tolerance {
+                        } else if err > ap.hybrid_tolerance {
                             self.stats.rejected_steps += 1;
-                            mm = shorter(mm, controller(ap.tolerance, err));
+                            mm = shorter(mm, controller(ap.hybrid_tolerance, err));
                         } else {
                             accepted = Some((end, k7, err));
                             break;
@@ -110,7 +110,7 @@ impl Tracer<'_> {
                 pts.push(end.x);
                 self.stats.steps += 1;
                 done += mm;
-                let grow = controller(ap.tolerance, err).clamp(1.0, GROW_MAX);
+                let grow = controller(ap.hybrid_tolerance, err).clamp(1.0, GROW_MAX);
                 m = ((mm as f64 * grow).floor() as usize).max(mm);
                 (cur, k_cur) = (end, Some(k7));
                 continue;

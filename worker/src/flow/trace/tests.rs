@@ -533,7 +533,8 @@ fn hybrid_reproduces_rk4_across_element_faces() {
     let field = SolutionGradient::new(&m, Order::Q1, p).unwrap();
     let seeds = seed_grid(5, 0.2, 0.8, 1.0);
     let rk4 = trace(&field, &seeds, &params(Integrator::Rk4, 0.01)).unwrap();
-    let a = AdaptiveParams { tolerance: 1e-8, output_spacing: 0.01, ..AdaptiveParams::default() };
+    let a =
+        AdaptiveParams { hybrid_tolerance: 1e-8, output_spacing: 0.01, ..AdaptiveParams::default() };
     let hy =
         trace(&field, &seeds, &TraceParams { adaptive: a, ..params(Integrator::Hybrid, 0.01) })
             .unwrap();
@@ -561,7 +562,7 @@ fn hybrid_reproduces_rk4_across_element_faces() {
 #[test]
 fn hybrid_converges_with_rk4_order_on_the_helix() {
     let run = |h: f64, tol: f64| {
-        let a = AdaptiveParams { tolerance: tol, ..AdaptiveParams::default() };
+        let a = AdaptiveParams { hybrid_tolerance: tol, ..AdaptiveParams::default() };
         study::helix_error_and_steps(&TraceParams {
             integrator: Integrator::Hybrid,
             step: h,
