@@ -282,17 +282,20 @@ impl Default for OutputSpec {
 pub enum Integrator {
     /// Explicit Euler, as in the seed.
     Euler,
-    /// Classical fourth-order Runge–Kutta at the fixed step `step` (the reference).
+    /// Classical fourth-order Runge–Kutta at the fixed step `step` (the reference and the
+    /// default).
+    #[default]
     Rk4,
     /// Dormand–Prince 5(4) with error-controlled steps that stop at element faces
     /// (tolerance 10⁻⁵ of the fiber element length, steps up to one element edge, `step` the
     /// smallest); also `adaptive`.
     #[serde(alias = "adaptive")]
     Rk45,
-    /// The default: RK4 at `step` where a step meets an element face, the surface or an end
-    /// plane, error-controlled Dormand–Prince steps of several `step` inside elements
-    /// (tolerance 10⁻⁵ of the fiber element length) — RK4's fibers, several times faster.
-    #[default]
+    /// RK4 at `step` where a step meets an element face, the surface or an end plane,
+    /// error-controlled Dormand–Prince steps of several `step` inside elements (tolerance
+    /// 10⁻⁹ of the fiber element length): tracing ~10× faster, but on the biceps 33 × 33 two
+    /// fibers differ from RK4's by 1.06 % and 1.16 % of the element length (RK4's step map
+    /// jumps at element faces), so not the default.
     Hybrid,
 }
 
@@ -387,7 +390,7 @@ impl Default for FiberSpec {
             z_range: [72.0, 220.0],
             fibers: 9,
             fine: 0,
-            integrator: Integrator::Hybrid,
+            integrator: Integrator::Rk4,
             step: 0.01,
             boundary: FlowBoundary::Dirichlet,
             // The original's settings_generate.py default; measured on the biceps, 17 × 17:

@@ -66,8 +66,8 @@ pub fn fibers(spec: &JobSpec, fibers: usize, repeat: usize) -> Vec<BenchRow> {
     };
     let base = spec.fibers.clone().unwrap_or_default();
     let label = |i: Integrator| match i {
-        Integrator::Hybrid => "hybrid (default)",
-        Integrator::Rk4 => "rk4 h = 0.01",
+        Integrator::Hybrid => "hybrid",
+        Integrator::Rk4 => "rk4 h = 0.01 (default)",
         Integrator::Rk45 => "rk45",
         Integrator::Euler => "euler",
     };

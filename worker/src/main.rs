@@ -87,13 +87,14 @@ enum Command {
         /// m: fine fibers interpolated between traced key fibers ((m+1) must divide N−1).
         #[arg(long, default_value_t = 0)]
         fine: usize,
-        /// Streamline integrator: hybrid (default: RK4 at --step where a step meets an element
-        /// face, the surface or an end plane, error-controlled Dormand–Prince steps of several
-        /// --step inside elements, tolerance 1e-5 of the fiber element length — RK4's fibers,
-        /// several times faster), rk4 (fixed step --step everywhere, the reference), euler (the
-        /// seed's), or rk45 (alias adaptive: Dormand–Prince 5(4) with steps that stop at element
-        /// faces; more accurate across faces than RK4 at h = 0.01, so not RK4's fibers).
-        #[arg(long, default_value = "hybrid", value_parser = parse_integrator)]
+        /// Streamline integrator: rk4 (default: fixed step --step everywhere, the reference),
+        /// hybrid (RK4 at --step where a step meets an element face, the surface or an end
+        /// plane, error-controlled Dormand–Prince steps of several --step inside elements —
+        /// tracing ~10× faster, within 1.2 % of the element length of RK4's fibers on the
+        /// biceps), euler (the seed's), or rk45 (alias adaptive: Dormand–Prince 5(4) with steps
+        /// that stop at element faces; more accurate across faces than RK4 at h = 0.01, so not
+        /// RK4's fibers).
+        #[arg(long, default_value = "rk4", value_parser = parse_integrator)]
         integrator: Integrator,
         /// Integration step in surface units (the seed: 0.01).
         #[arg(long, default_value_t = 0.01)]
@@ -319,8 +320,8 @@ enum Command {
         /// Runs per workload.
         #[arg(long, default_value_t = 10)]
         repeat: usize,
-        /// Also time the serial fiber job with N × N fibers on z 72…220 (the default hybrid
-        /// integrator --repeat times, RK4 at h = 0.01 and rk45 once each) and compare each
+        /// Also time the serial fiber job with N × N fibers on z 72…220 (the hybrid integrator
+        /// --repeat times, the default RK4 at h = 0.01 and rk45 once each) and compare each
         /// integrator's fibers (and RK4's at h/4) with RK4's at h = 0.01.
         #[arg(long, value_name = "N")]
         fibers: Option<usize>,

@@ -102,7 +102,7 @@ pub struct JobArgs {
     /// Integration step in surface units (default 0.01).
     #[arg(long, help_heading = "Fibers")]
     pub step: Option<f64>,
-    /// Streamline integrator: hybrid (default), rk4, euler or rk45.
+    /// Streamline integrator: rk4 (default), hybrid, euler or rk45.
     #[arg(long, help_heading = "Fibers", value_parser = parse_enum::<Integrator>)]
     pub integrator: Option<Integrator>,
     /// Finite elements of the flow problem: q1 or q2.

@@ -974,7 +974,7 @@ mod tests {
         assert!(ran >= 3, "only {ran} shapes meshed");
     }
 
-    /// The default (hybrid) integrator's key fibers on a small generated muscle differ from
+    /// The hybrid integrator's key fibers on a small generated muscle differ from
     /// RK4's at the same h by far less than 1 % of the fiber element length, in fewer steps.
     #[test]
     fn hybrid_fibers_match_rk4_within_a_percent_of_the_element_length() {
@@ -988,7 +988,7 @@ mod tests {
             element_length: 0.5,
             ..FiberSpec::default()
         };
-        assert_eq!(spec.integrator, Integrator::Hybrid, "the default");
+        assert_eq!(spec.integrator, Integrator::Rk4, "the default");
         let c = Candidate {
             label: "hybrid".into(),
             integrator: Integrator::Hybrid,

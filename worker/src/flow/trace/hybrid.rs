@@ -1,4 +1,4 @@
-//! The default integrator of the fiber jobs, [`Integrator::Hybrid`](super::Integrator::Hybrid):
+//! The fast integrator of the fiber jobs, [`Integrator::Hybrid`](super::Integrator::Hybrid):
 //! the seed's RK4 at step h wherever its fixed steps see the field's kinks, and one
 //! error-controlled Dormand–Prince 5(4) step in place of many RK4 steps where they would not.
 //!
@@ -27,6 +27,13 @@
 //!   (position and direction at both ends, error O(H⁴)), at most
 //!   [`AdaptiveParams::output_spacing`](super::AdaptiveParams::output_spacing) apart; the
 //!   fiber stage interpolates linearly between them.
+//!
+//! Measured on the biceps 33 × 33 (`bench --fibers 33`): tracing 1.5–2.5 s instead of 15–29 s,
+//! mean deviation from RK4's key fibers 0.002 % of the element length, but two of 883 fibers
+//! deviate by 1.06 % and 1.16 %: each jumps by ~10⁻³ mm at one element face, where RK4's
+//! step map is discontinuous and the hybrid's point, off by the tolerance, lands on the other
+//! side of the jump (the tolerance does not change it: 1.16 / 1.18 / 1.23 % at 10⁻⁹ / 10⁻⁷ /
+//! 10⁻⁵). So RK4 stays the default.
 //!
 //! `max_steps` counts RK4-equivalent steps (a long step of m·h counts m), so a branch ends
 //! with `MaxSteps` where RK4 would.

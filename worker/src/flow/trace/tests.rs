@@ -533,8 +533,11 @@ fn hybrid_reproduces_rk4_across_element_faces() {
     let field = SolutionGradient::new(&m, Order::Q1, p).unwrap();
     let seeds = seed_grid(5, 0.2, 0.8, 1.0);
     let rk4 = trace(&field, &seeds, &params(Integrator::Rk4, 0.01)).unwrap();
-    let a =
-        AdaptiveParams { hybrid_tolerance: 1e-8, output_spacing: 0.01, ..AdaptiveParams::default() };
+    let a = AdaptiveParams {
+        hybrid_tolerance: 1e-8,
+        output_spacing: 0.01,
+        ..AdaptiveParams::default()
+    };
     let hy =
         trace(&field, &seeds, &TraceParams { adaptive: a, ..params(Integrator::Hybrid, 0.01) })
             .unwrap();
