@@ -412,6 +412,7 @@ fn key_fibers(
             ..adaptive
         },
         step: spec.step,
+        max_steps: spec.max_steps,
         planes: Some(EndPlanes { z_bottom: zb, z_top: zt }),
         seed_grid: Some((inner, inner)),
         ..TraceParams::default()
