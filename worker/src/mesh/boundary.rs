@@ -3,6 +3,8 @@
 
 use crate::geom::Point2;
 
+pub mod corners;
+
 /// The boundary points of one slice: `points.len()` points equidistant in arc length along
 /// the ring, counter-clockwise, `points[0]` the start point. Boundary point k has boundary
 /// parameter t = k; a point at fraction α along the edge (k, k+1) has t = k + α.
@@ -43,9 +45,10 @@ pub struct BoundaryParams {
     /// The plane x = x̂ that fixes the first ring's start point. `None`: chosen
     /// automatically (see [`sample`]); the seed tunes x̂ by eye.
     pub start_x: Option<f64>,
-    /// Boundary point indices that become the corners of the slice grid (for an n × n grid
-    /// on 4(n−1) boundary points: 0, n−1, 2(n−1), 3(n−1)). They steer the automatic x̂.
-    pub grid_corners: Vec<usize>,
+    /// Boundary parameters of the grid corners of the slice grid (for an n × n grid on m
+    /// boundary points: k·m/4, k = 0..4; fractional when 4 ∤ m, the corner then sits on an
+    /// edge). They steer the automatic x̂ and the per-slice drift.
+    pub grid_corners: Vec<f64>,
 }
 
 /// Candidate planes x = x̂ tried by the automatic start-point choice.
@@ -136,7 +139,7 @@ fn sample_with_drift(
     rings: &[Ring],
     m: usize,
     start: OnRing,
-    corners: &[usize],
+    corners: &[f64],
     target: f64,
 ) -> Vec<BoundaryRing> {
     let mut out: Vec<BoundaryRing> = Vec::with_capacity(rings.len());
@@ -239,7 +242,7 @@ fn sample_from(
 }
 
 /// The automatic x̂ (see [`sample`]).
-fn best_start_x(rings: &[Ring], m: usize, corners: &[usize], centroid_x: f64) -> f64 {
+fn best_start_x(rings: &[Ring], m: usize, corners: &[f64], centroid_x: f64) -> f64 {
     let (lo, hi) = rings[0]
         .points
         .iter()
@@ -262,13 +265,24 @@ fn best_start_x(rings: &[Ring], m: usize, corners: &[usize], centroid_x: f64) ->
     best.2
 }
 
-/// Smallest sine of the turning angle at the given boundary points (positive: convex).
-fn corner_turn(p: &[Point2], corners: &[usize]) -> f64 {
+/// Smallest sine of the turning angle at the given boundary parameters (positive: convex):
+/// at parameter t, the turn from p(t − 1) → p(t) to p(t) → p(t + 1), p linear along the
+/// edges. At a boundary point (integer t) this is the polygon's turn there; at a corner on
+/// an edge (4 ∤ m) it is the turn of the chords over the vertices next to it, so a corner in
+/// the middle of a straight stretch scores 0 (issue 9: `--points-per-ring 41` left such
+/// corners undetected and the quads at them flat).
+fn corner_turn(p: &[Point2], corners: &[f64]) -> f64 {
     let n = p.len();
+    let at = |t: f64| {
+        let t = t.rem_euclid(n as f64);
+        let k = (t.floor() as usize).min(n - 1);
+        let a = t - k as f64;
+        if a == 0.0 { p[k] } else { p[k] + (p[(k + 1) % n] - p[k]) * a }
+    };
     corners
         .iter()
-        .map(|&k| {
-            let (a, b, c) = (p[(k + n - 1) % n], p[k % n], p[(k + 1) % n]);
+        .map(|&t| {
+            let (a, b, c) = (at(t - 1.0), at(t), at(t + 1.0));
             let (u, v) = (b - a, c - b);
             let d = u.norm() * v.norm();
             if d > 0.0 { crate::geom::cross2(u, v) / d } else { -1.0 }

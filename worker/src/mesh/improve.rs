@@ -32,10 +32,12 @@ pub mod measure;
 pub mod slide;
 pub mod untangle;
 pub mod smooth;
+pub mod hex;
 
 use crate::boundary::BoundaryRing;
 use crate::geom::{Point2, Vector2, orient2d};
 use crate::quadrangulate::Domain;
+pub use hex::{HexInfo, HexParams};
 use slide::Slider;
 pub use smooth::QualityParams;
 pub use untangle::{UntangleInfo, UntangleParams};
@@ -67,6 +69,10 @@ pub struct ImproveParams {
     pub untangle: UntangleParams,
     /// The constrained quality pass.
     pub quality: QualityParams,
+    /// The stacked pass on the hexahedra (`--improve`, after the slices).
+    pub hex: HexParams,
+    /// The per-slice grid corners of `--improve`'s boundary points.
+    pub corners: crate::boundary::corners::CornerParams,
 }
 
 impl Default for ImproveParams {
@@ -87,6 +93,8 @@ impl Default for ImproveParams {
             seed: 0,
             untangle: UntangleParams::default(),
             quality: QualityParams::default(),
+            hex: HexParams::default(),
+            corners: Default::default(),
         }
     }
 }

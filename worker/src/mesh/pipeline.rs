@@ -113,8 +113,6 @@ pub fn mesh3d(
         start_x: spec.start_x,
         grid_corners: grid_corner_points(spec.domain, spec.grid, spec.points_per_ring),
     };
-    // The same boundary points with and without --improve, so that the improved mesh is
-    // compared with (and never worse than) exactly the default one.
     let boundary = boundary::sample(&ring_list, &bparams)?;
     timer.lap("boundary");
 
@@ -126,22 +124,24 @@ pub fn mesh3d(
         );
     }
     let slice_params = SliceParams::new(spec, params);
-    let slices = mesh_slices(&boundary, &slice_params, progress)?;
+    let (boundary, built) = if let SliceImprove::Improve(ip) = &slice_params.improve {
+        improve_mesh(&ring_list, &bparams, boundary, &zs, &slice_params, ip, progress)?
+    } else {
+        let slices = mesh_slices(&boundary, &slice_params, progress)?;
+        let grids: Vec<Vec<Point2>> = slices.iter().map(|s| s.points.clone()).collect();
+        let mesh = HexMesh::from_slices(spec.grid, &grids, &zs)?;
+        let (quality, elements) = quality::evaluate(&mesh);
+        (boundary, Built { mesh, quality, elements, slices, reverted: 0, hex_moves: 0 })
+    };
+    let Built { mesh, quality, elements, slices, reverted, hex_moves } = built;
     timer.lap("slices");
-
-    let grids: Vec<Vec<Point2>> = slices.iter().map(|s| s.points.clone()).collect();
-    let mut mesh = HexMesh::from_slices(spec.grid, &grids, &zs)?;
     timer.lap("stack");
     progress.report(Stage::Quality, 0, 1);
-    let (mut quality, mut elements) = quality::evaluate(&mesh);
-    if slices.iter().any(|s| s.base.is_some()) {
-        let reverted = keep_never_worse(&mut mesh, &slices, &zs, &mut quality, &mut elements)?;
-        if reverted > 0 {
-            warnings.push(format!(
-                "--improve: {reverted} slice(s) kept without the quality pass, where it would \
-                 have lowered the hexahedra's minimum scaled Jacobian"
-            ));
-        }
+    if reverted > 0 {
+        warnings.push(format!(
+            "--improve: {reverted} slice(s) kept without the quality pass, where it would \
+             have lowered the hexahedra's minimum scaled Jacobian"
+        ));
     }
     if quality.inverted_elements > 0 {
         let bad: Vec<String> = quality
@@ -171,25 +171,23 @@ pub fn mesh3d(
         elements,
         boundary,
         stage_seconds: timer.laps,
-        untangle_moves: slices.iter().map(|s| s.untangle_moves).sum(),
+        untangle_moves: slices.iter().map(|s| s.untangle_moves).sum::<usize>() + hex_moves,
         rejected_smoothing_moves: slices.iter().map(|s| s.rejected).sum(),
         projected_grid_points: slices.iter().map(|s| s.projected).sum(),
         warnings,
     })
 }
 
-/// Boundary point indices that become corners of the slice grid: for the square schemes and
-/// circle 2 the grid corners (0,0), (n−1,0), (n−1,n−1), (0,n−1) where they fall on a boundary
-/// point; none for the polar scheme, whose boundary column has no corners.
-pub fn grid_corner_points(domain: Domain, n: usize, n_ring: usize) -> Vec<usize> {
+/// Boundary parameters of the slice grid's corners: for the square schemes and circle 2 the
+/// grid corners (0,0), (n−1,0), (n−1,n−1), (0,n−1) (fractional when they fall between
+/// boundary points); none for the polar scheme, whose boundary column has no corners.
+pub fn grid_corner_points(domain: Domain, n: usize, n_ring: usize) -> Vec<f64> {
     if domain == Domain::Circle1 {
         return Vec::new();
     }
     [(0, 0), (n - 1, 0), (n - 1, n - 1), (0, n - 1)]
         .into_iter()
         .filter_map(|(i, j)| quadrangulate::boundary_parameter(domain, n, i, j, n_ring))
-        .filter(|t| t.fract() == 0.0)
-        .map(|t| t as usize)
         .collect()
 }
 
@@ -276,6 +274,111 @@ pub struct SliceGrid {
     /// Under `--improve`: the grid after untangling alone, the fallback if the quality pass
     /// makes the stacked hexahedra worse.
     pub base: Option<Vec<Point2>>,
+}
+
+/// A stacked mesh and what built it.
+struct Built {
+    mesh: HexMesh,
+    quality: MeshQuality,
+    elements: ElementQuality,
+    slices: Vec<SliceGrid>,
+    /// Slices reverted to their untangled grids by [`keep_never_worse`].
+    reverted: usize,
+    /// Accepted moves of the stacked pass.
+    hex_moves: usize,
+}
+
+/// Whether quality `a` is worse than `b` in inverted elements or minimum scaled Jacobian.
+fn worse(a: &MeshQuality, b: &MeshQuality) -> bool {
+    a.inverted_elements > b.inverted_elements
+        || (a.inverted_elements == b.inverted_elements
+            && a.min_scaled_jacobian < b.min_scaled_jacobian)
+}
+
+/// `--improve` on the whole mesh. First on boundary points whose grid corners turn by at
+/// least sin 15° where a drift of the start point allows it
+/// ([`boundary::IMPROVE_CORNER_TURN_TARGET`]: a corner on a flat stretch of the ring caps its
+/// quads' corner sine, which no node move fixes); the slices are improved, then the stacked
+/// pass ([`improve::hex`]) raises the hexahedra's smallest scaled Jacobian. If that mesh is
+/// worse than the default one (inverted count, then minimum scaled Jacobian), the same is
+/// done on the default boundary points, where every step is never worse than the default
+/// mesh. Returns the boundary points used and the mesh.
+fn improve_mesh(
+    rings: &[rings::Ring],
+    bparams: &BoundaryParams,
+    default_boundary: Vec<BoundaryRing>,
+    zs: &[f64],
+    p: &SliceParams,
+    ip: &ImproveParams,
+    progress: &dyn Progress,
+) -> Result<(Vec<BoundaryRing>, Built), MeshError> {
+    let turned = boundary::corners::sample_turned(rings, bparams, &ip.corners)?;
+    if turned != default_boundary {
+        let first = improve_on(&turned, zs, p, ip, progress)?;
+        let untangle = SliceParams { improve: SliceImprove::Untangle(ip.clone()), ..p.clone() };
+        let default_slices = mesh_slices(&default_boundary, &untangle, progress)?;
+        let grids: Vec<Vec<Point2>> = default_slices.iter().map(|s| s.points.clone()).collect();
+        let (q0, _) = quality::evaluate(&HexMesh::from_slices(p.n, &grids, zs)?);
+        if std::env::var_os("MYOMESH_DEBUG").is_some() {
+            eprintln!(
+                "turned: inv {} min {} rel {} | default inv {} min {}",
+                first.quality.inverted_elements,
+                first.quality.min_scaled_jacobian,
+                first.quality.rel_length_std,
+                q0.inverted_elements,
+                q0.min_scaled_jacobian
+            );
+        }
+        if !worse(&first.quality, &q0) {
+            return Ok((turned, first));
+        }
+    }
+    let built = improve_on(&default_boundary, zs, p, ip, progress)?;
+    Ok((default_boundary, built))
+}
+
+/// The slices of `boundary` improved, stacked, kept never worse than their untangled grids
+/// ([`keep_never_worse`]), then the stacked pass.
+fn improve_on(
+    boundary: &[BoundaryRing],
+    zs: &[f64],
+    p: &SliceParams,
+    ip: &ImproveParams,
+    progress: &dyn Progress,
+) -> Result<Built, MeshError> {
+    let n = p.n;
+    let mut slices = mesh_slices(boundary, p, progress)?;
+    let grids: Vec<Vec<Point2>> = slices.iter().map(|s| s.points.clone()).collect();
+    let mut mesh = HexMesh::from_slices(n, &grids, zs)?;
+    let (mut quality, mut elements) = quality::evaluate(&mesh);
+    let reverted = keep_never_worse(&mut mesh, &slices, zs, &mut quality, &mut elements)?;
+    let mut grids: Vec<Vec<Point2>> = (0..mesh.nz).map(|k| mesh.slice(k)).collect();
+    let mut hex_moves = 0;
+    let info = improve::hex::optimise(&mut grids, zs, boundary, p.domain, n, &ip.hex);
+    let stacked = HexMesh::from_slices(n, &grids, zs)?;
+    let (q, e) = quality::evaluate(&stacked);
+    if std::env::var_os("MYOMESH_DEBUG").is_some() {
+        eprintln!(
+            "slices: inv {} min {} rel {} ang {} | hex {:?} -> inv {} min {} rel {} ang {}",
+            quality.inverted_elements,
+            quality.min_scaled_jacobian,
+            quality.rel_length_std,
+            quality.angle_variance,
+            info,
+            q.inverted_elements,
+            q.min_scaled_jacobian,
+            q.rel_length_std,
+            q.angle_variance
+        );
+    }
+    if info.moves > 0 && !worse(&q, &quality) {
+        for (s, g) in slices.iter_mut().zip(grids) {
+            s.points = g;
+        }
+        (mesh, quality, elements) = (stacked, q, e);
+        hex_moves = info.moves;
+    }
+    Ok(Built { mesh, quality, elements, slices, reverted, hex_moves })
 }
 
 /// The `--improve` guarantee on the stacked mesh: the quality pass works slice by slice and

@@ -61,6 +61,54 @@ impl<'a> Slider<'a> {
         Some(Slider { ring, nodes, t, slot, min_gap })
     }
 
+    /// Like [`Slider::new`], but for a grid whose boundary nodes have slid: each slot's
+    /// parameter is found where its node lies on the polygon (within 1e-9 of the ring's
+    /// size), the one nearest to the slot's unslid parameter, unwrapped so the parameters
+    /// increase around the ring. `None` if a node is off the polygon or the order is broken.
+    pub fn located(
+        ring: &'a BoundaryRing,
+        domain: Domain,
+        n: usize,
+        points: &[Point2],
+        min_gap: f64,
+    ) -> Option<Slider<'a>> {
+        let m = ring.points.len();
+        if domain == Domain::Circle1 || n < 3 || m < 3 || points.len() != n * n {
+            return None;
+        }
+        let size = crate::geom::Aabb2::of(&ring.points).diagonal().max(f64::MIN_POSITIVE);
+        let l = 4 * (n - 1);
+        let (mut nodes, mut t) = (vec![0; l], vec![0.0; l]);
+        let mut slot = vec![None; n * n];
+        for j in 0..n {
+            for i in 0..n {
+                if let Some(tb) = boundary_parameter(domain, n, i, j, m) {
+                    let b = (tb * (4 * (n - 1)) as f64 / m as f64).round() as usize;
+                    let tl = locate(ring, points[j * n + i], tb, 1e-9 * size)?;
+                    if b >= l {
+                        return None;
+                    }
+                    nodes[b] = j * n + i;
+                    t[b] = tl;
+                    slot[j * n + i] = Some(b);
+                }
+            }
+        }
+        let mf = m as f64;
+        if t[0] > 0.5 * mf {
+            t[0] -= mf; // slid back past the start point
+        }
+        for b in 1..l {
+            while t[b] <= t[b - 1] {
+                t[b] += mf;
+            }
+        }
+        if t[l - 1] >= t[0] + mf {
+            return None;
+        }
+        Some(Slider { ring, nodes, t, slot, min_gap })
+    }
+
     /// Slot of grid node `k`, if it is a boundary node.
     pub fn slot(&self, k: usize) -> Option<usize> {
         self.slot[k]
@@ -105,4 +153,27 @@ impl<'a> Slider<'a> {
         self.t[s] = t;
         points[self.nodes[s]] = self.ring.at(t);
     }
+}
+
+/// The parameter t of the ring polygon with |ring.at(t) − q| ≤ tol nearest to `guess`
+/// (measured around the ring), or `None` if q is off the polygon.
+fn locate(ring: &BoundaryRing, q: Point2, guess: f64, tol: f64) -> Option<f64> {
+    let m = ring.points.len();
+    let mf = m as f64;
+    let mut best: Option<(f64, f64)> = None; // (circular distance to the guess, t)
+    for e in 0..m {
+        let (a, b) = (ring.points[e], ring.points[(e + 1) % m]);
+        let d = b - a;
+        let l2 = d.norm_squared();
+        let s = if l2 > 0.0 { ((q - a).dot(&d) / l2).clamp(0.0, 1.0) } else { 0.0 };
+        if (a + d * s - q).norm() <= tol {
+            let t = e as f64 + s;
+            let c = (t - guess).rem_euclid(mf);
+            let dist = c.min(mf - c);
+            if best.is_none_or(|(bd, _)| dist < bd) {
+                best = Some((dist, t));
+            }
+        }
+    }
+    best.map(|b| b.1)
 }
