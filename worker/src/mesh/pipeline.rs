@@ -319,16 +319,6 @@ fn improve_mesh(
         let default_slices = mesh_slices(&default_boundary, &untangle, progress)?;
         let grids: Vec<Vec<Point2>> = default_slices.iter().map(|s| s.points.clone()).collect();
         let (q0, _) = quality::evaluate(&HexMesh::from_slices(p.n, &grids, zs)?);
-        if std::env::var_os("MYOMESH_DEBUG").is_some() {
-            eprintln!(
-                "turned: inv {} min {} rel {} | default inv {} min {}",
-                first.quality.inverted_elements,
-                first.quality.min_scaled_jacobian,
-                first.quality.rel_length_std,
-                q0.inverted_elements,
-                q0.min_scaled_jacobian
-            );
-        }
         if !worse(&first.quality, &q0) {
             return Ok((turned, first));
         }
@@ -357,20 +347,6 @@ fn improve_on(
     let info = improve::hex::optimise(&mut grids, zs, boundary, p.domain, n, &ip.hex);
     let stacked = HexMesh::from_slices(n, &grids, zs)?;
     let (q, e) = quality::evaluate(&stacked);
-    if std::env::var_os("MYOMESH_DEBUG").is_some() {
-        eprintln!(
-            "slices: inv {} min {} rel {} ang {} | hex {:?} -> inv {} min {} rel {} ang {}",
-            quality.inverted_elements,
-            quality.min_scaled_jacobian,
-            quality.rel_length_std,
-            quality.angle_variance,
-            info,
-            q.inverted_elements,
-            q.min_scaled_jacobian,
-            q.rel_length_std,
-            q.angle_variance
-        );
-    }
     if info.moves > 0 && !worse(&q, &quality) {
         for (s, g) in slices.iter_mut().zip(grids) {
             s.points = g;
@@ -556,6 +532,48 @@ mod tests {
                 assert!(q.min_scaled_jacobian >= b.min_scaled_jacobian, "{name} + {t}");
                 assert!(base.warnings.iter().all(|w| !w.contains("inverted")));
             }
+        }
+    }
+
+    #[test]
+    fn improve_is_never_worse_on_random_shapes_and_options() {
+        // Issue 9's property, seeded and bounded (8 cases, coarse): on a generated muscle with
+        // random concavity, groove, twist, bend and tilt, meshed with random triangulation,
+        // domain, grid, points per ring and slices, `--improve` never has more inverted
+        // elements nor a lower minimum scaled Jacobian than the default.
+        let mut state: u64 = 0x9e37_79b9_7f4a_7c15;
+        let mut next = move || {
+            // SplitMix64: reproducible without a dependency.
+            state = state.wrapping_add(0x9e37_79b9_7f4a_7c15);
+            let mut z = state;
+            z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+            ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for case in 0..8 {
+            let base_name = crate::synth::ALL_NAMES[(next() * 10.0) as usize % 10];
+            let mut shape = MuscleShape::named(base_name).unwrap();
+            shape.concavity = (shape.concavity + 0.3 * next()).min(0.6);
+            shape.twist += 0.8 * (next() - 0.5);
+            shape.tilt = [0.2 * (next() - 0.5), 0.2 * (next() - 0.5)];
+            shape.bend = [shape.bend[0] + 6.0 * (next() - 0.5), shape.bend[1]];
+            let surface = shape.surface(Resolution { around: 48, along: 41 });
+            let t = if next() < 0.5 { Triangulation::Fan } else { Triangulation::Cdt };
+            let domain = [Domain::Circle2, Domain::Square1, Domain::Square2][case % 3];
+            let grid = 5 + 2 * (next() * 4.0) as usize;
+            let mut s = spec(&shape, t, false);
+            s.domain = domain;
+            s.grid = grid;
+            s.points_per_ring = 4 * (grid - 1) + (next() * 9.0) as usize;
+            s.slices = 6 + (next() * 10.0) as usize;
+            let p = MeshParams::default();
+            let what = format!("case {case}: {base_name} {shape:?} {t} {domain:?} {s:?}");
+            let Ok(base) = mesh3d(&surface, &s, &p, &Silent) else { continue };
+            s.improve = true;
+            let imp = mesh3d(&surface, &s, &p, &Silent).expect(&what);
+            let (b, q) = (&base.quality, &imp.quality);
+            assert!(q.inverted_elements <= b.inverted_elements, "{what}: {b:?} -> {q:?}");
+            assert!(q.min_scaled_jacobian >= b.min_scaled_jacobian, "{what}: {b:?} -> {q:?}");
         }
     }
 

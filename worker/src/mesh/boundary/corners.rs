@@ -115,12 +115,6 @@ pub fn sample_turned(
     params: &BoundaryParams,
     cp: &CornerParams,
 ) -> Result<Vec<BoundaryRing>, BoundaryError> {
-    let mut cp = cp.clone();
-    if let Ok(v) = std::env::var("MYO_CP") {
-        let v: Vec<f64> = v.split(',').map(|x| x.parse().unwrap()).collect();
-        (cp.target, cp.corner_gap, cp.max_offset, cp.offset_weight) = (v[0], v[1], v[2], v[3]);
-    }
-    let cp = &cp;
     let m = params.points_per_ring;
     let corners = &params.grid_corners;
     if corners.is_empty() || rings.len() < 2 || m < 8 {
@@ -213,13 +207,6 @@ pub fn sample_turned(
             let points: Vec<Point2> = (0..m)
                 .map(|p| arcs[k].at(arc_of(p as f64, corners, &s, m, len, cp.corner_gap)))
                 .collect();
-            if std::env::var_os("MYOMESH_DEBUG").is_some() {
-                let t: Vec<String> = corners
-                    .iter()
-                    .map(|&c| format!("{:.3}", super::corner_turn(&points, &[c])))
-                    .collect();
-                eprintln!("slice {k}: corner turns {}", t.join(" "));
-            }
             BoundaryRing { index: ring.index, z: ring.z, points }
         })
         .collect())
