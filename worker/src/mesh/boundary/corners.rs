@@ -220,7 +220,7 @@ fn arc_of(t: f64, c: &[f64], s: &[f64], m: usize, len: f64, g: f64) -> f64 {
     let (c0, s0) = (c[q], s[q]);
     let (c1, s1) = if q + 1 < c.len() { (c[q + 1], s[q + 1]) } else { (m as f64, s[0] + len) };
     let p = c1 - c0;
-    if !(p > 0.0) {
+    if p.is_nan() || p <= 0.0 {
         return s0;
     }
     let w = (s1 - s0) / p; // mean spacing of the side
