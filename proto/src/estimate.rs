@@ -162,9 +162,8 @@ fn mesh_job(spec: &JobSpec) -> Estimate {
         // slice. All are held until the report is written.
         let per_slice = (m.grid as u64).saturating_pow(2);
         let tendon_nodes = |z: &Option<[f64; 2]>, tubes: u64| {
-            z.and_then(|z| l.tendon_slices(m, z)).map_or(0, |n| {
-                (n as u64).saturating_mul(per_slice).saturating_mul(tubes)
-            })
+            z.and_then(|z| l.tendon_slices(m, z))
+                .map_or(0, |n| (n as u64).saturating_mul(per_slice).saturating_mul(tubes))
         };
         let tendons = [l.distal, l.proximal, l.heads].iter().flatten().count() as u64;
         let heads = u64::from(l.heads.is_some());

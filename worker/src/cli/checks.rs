@@ -44,7 +44,11 @@ pub fn out_path(command: &str, out: &Path) -> Result<()> {
         }
         let parent = out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
         std::fs::create_dir_all(parent).map_err(|e| {
-            exit::output(format!("--out {}: cannot create the folder {}: {e}", out.display(), parent.display()))
+            exit::output(format!(
+                "--out {}: cannot create the folder {}: {e}",
+                out.display(),
+                parent.display()
+            ))
         })?;
         writable(out, parent)?;
     } else if out.exists() && !out.is_dir() {
@@ -178,8 +182,20 @@ pub fn spline(rings: usize, points: usize, out: &Path) -> Result<()> {
     let est = |&(r, p): &(usize, usize)| estimate::spline(r, p);
     let any = |_: usize| true;
     let knobs = [
-        Knob { name: "--rings", value: rings, min: 9, valid: &any, with: &|s: &(usize, usize), v| (v, s.1) },
-        Knob { name: "--points", value: points, min: 8, valid: &any, with: &|s: &(usize, usize), v| (s.0, v) },
+        Knob {
+            name: "--rings",
+            value: rings,
+            min: 9,
+            valid: &any,
+            with: &|s: &(usize, usize), v| (v, s.1),
+        },
+        Knob {
+            name: "--points",
+            value: points,
+            min: 8,
+            valid: &any,
+            with: &|s: &(usize, usize), v| (s.0, v),
+        },
     ];
     let e = guard::check("the fit", &(rings, points), &est, &knobs, Some(out))?;
     note_long(&e);
@@ -190,7 +206,8 @@ pub fn spline(rings: usize, points: usize, out: &Path) -> Result<()> {
 pub fn phantom(slices: usize, out: &Path) -> Result<()> {
     let est = |&n: &usize| estimate::phantom(n);
     let any = |_: usize| true;
-    let knobs = [Knob { name: "--slices", value: slices, min: 2, valid: &any, with: &|_: &usize, v| v }];
+    let knobs =
+        [Knob { name: "--slices", value: slices, min: 2, valid: &any, with: &|_: &usize, v| v }];
     let e = guard::check("the phantom", &slices, &est, &knobs, Some(out))?;
     note_long(&e);
     Ok(())
@@ -201,7 +218,8 @@ pub fn images(files: &[PathBuf], points: usize, no_spline: bool, out: &Path) -> 
     let bytes: u64 = files.iter().filter_map(|f| std::fs::metadata(f).ok()).map(|m| m.len()).sum();
     let est = |&p: &usize| estimate::images(files.len(), bytes, p, no_spline);
     let any = |_: usize| true;
-    let knobs = [Knob { name: "--points", value: points, min: 8, valid: &any, with: &|_: &usize, v| v }];
+    let knobs =
+        [Knob { name: "--points", value: points, min: 8, valid: &any, with: &|_: &usize, v| v }];
     let e = guard::check("the stack", &points, &est, &knobs, Some(out))?;
     note_long(&e);
     Ok(())

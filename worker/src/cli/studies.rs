@@ -47,8 +47,10 @@ pub enum StudyCommand {
     Options {
         #[command(flatten)]
         run: RunnerArgs,
+        /// Recursion level ℓ of every case (8^ℓ ranks).
         #[arg(long, default_value_t = 1)]
         level: usize,
+        /// Fine fibers m between two key fibers in every case.
         #[arg(long, default_value_t = 1)]
         fine: usize,
         /// Refinement factors r.
@@ -63,8 +65,10 @@ pub enum StudyCommand {
         /// The (ℓ, m) rows as L:M,L:M,… (default: the seed's Table 1.2).
         #[arg(long, default_value = "0:0,0:1,1:0,0:3,1:1,2:0,0:7,2:7,2:15", value_parser = parse_pairs, value_delimiter = ',')]
         cases: Vec<(usize, usize)>,
+        /// Elements per subdomain in x (the seed's 4).
         #[arg(long, default_value_t = 4)]
         elements: usize,
+        /// Points per fiber (1481: z 72…220 at 0.1).
         #[arg(long, default_value_t = 1481)]
         points: usize,
         /// Study directories holding real runs (folders l{ℓ}m{m}).

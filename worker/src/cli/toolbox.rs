@@ -300,7 +300,9 @@ pub fn run(quiet: bool, command: &ToolCommand) -> Result<()> {
             ));
         }
         ToolCommand::Translate { input, by, out, timestamp: t } => {
-            if let Some((k, v)) = by.iter().enumerate().find(|(_, v)| !(v.is_finite() && v.abs() <= 1e9)) {
+            if let Some((k, v)) =
+                by.iter().enumerate().find(|(_, v)| !(v.is_finite() && v.abs() <= 1e9))
+            {
                 let axis = ["x", "y", "z"][k];
                 return Err(exit::input(format!(
                     "--by ({axis}) {v}: a finite number with magnitude ≤ 1e9"
@@ -344,8 +346,9 @@ pub fn run(quiet: bool, command: &ToolCommand) -> Result<()> {
             sample_cmd(quiet, input, &params, part, out)?
         }
         ToolCommand::BenchFiles { dir, key, fine, points } => {
-            std::fs::create_dir_all(dir)
-                .map_err(|e| exit::output(format!("--dir {}: cannot create it: {e}", dir.display())))?;
+            std::fs::create_dir_all(dir).map_err(|e| {
+                exit::output(format!("--dir {}: cannot create it: {e}", dir.display()))
+            })?;
             // Writes the key file and the refined one, then deletes both.
             let est = |&m: &usize| {
                 let k = *key as u64;
