@@ -282,13 +282,21 @@ impl Default for OutputSpec {
 pub enum Integrator {
     /// Explicit Euler, as in the seed.
     Euler,
-    /// Classical fourth-order Runge–Kutta (the default).
+    /// Classical fourth-order Runge–Kutta at the fixed step `step` (the reference and the
+    /// default).
     #[default]
     Rk4,
-    /// Dormand–Prince 5(4) with error-controlled steps (tolerance 1/1000 of the fiber
-    /// element length, steps up to one element edge, `step` the smallest); also `adaptive`.
+    /// Dormand–Prince 5(4) with error-controlled steps that stop at element faces
+    /// (tolerance 10⁻⁵ of the fiber element length, steps up to one element edge, `step` the
+    /// smallest); also `adaptive`.
     #[serde(alias = "adaptive")]
     Rk45,
+    /// RK4 at `step` where a step meets an element face, the surface or an end plane,
+    /// error-controlled Dormand–Prince steps of several `step` inside elements (tolerance
+    /// 10⁻⁹ of the fiber element length): tracing ~10× faster, but on the biceps 33 × 33 two
+    /// fibers differ from RK4's by 1.06 % and 1.16 % of the element length (RK4's step map
+    /// jumps at element faces), so not the default.
+    Hybrid,
 }
 
 /// Boundary conditions of the potential-flow problem [seed Eq. 1.9–1.10].

@@ -91,10 +91,14 @@ enum Command {
         /// m: fine fibers interpolated between traced key fibers ((m+1) must divide N−1).
         #[arg(long, default_value_t = 0)]
         fine: usize,
-        /// Streamline integrator: euler (the seed's), rk4 (fixed step --step; the serial
-        /// algorithm's default), or rk45 (alias adaptive: Dormand–Prince 5(4), error-controlled
-        /// steps up to one element edge, tolerance 1e-5 of the fiber element length, --step the
-        /// smallest step; about 4× faster; the parallel algorithm's default).
+        /// Streamline integrator: rk4 (default of the serial algorithm: fixed step --step
+        /// everywhere, the reference),
+        /// hybrid (RK4 at --step where a step meets an element face, the surface or an end
+        /// plane, error-controlled Dormand–Prince steps of several --step inside elements —
+        /// tracing ~10× faster, within 1.2 % of the element length of RK4's fibers on the
+        /// biceps), euler (the seed's), or rk45 (alias adaptive: Dormand–Prince 5(4) with steps
+        /// that stop at element faces; more accurate across faces than RK4 at h = 0.01, so not
+        /// RK4's fibers; the default of --algorithm parallel).
         #[arg(long, value_parser = parse_integrator)]
         integrator: Option<Integrator>,
         /// Integration step in surface units (the seed: 0.01).
@@ -321,8 +325,9 @@ enum Command {
         /// Runs per workload (1 to 1000).
         #[arg(long, default_value_t = 10)]
         repeat: usize,
-        /// Also time the serial fiber job with N × N fibers on z 72…220 (RK4 at h = 0.01 and
-        /// rk45, once each) and compare the two integrators' fibers.
+        /// Also time the serial fiber job with N × N fibers on z 72…220 (the hybrid integrator
+        /// --repeat times, the default RK4 at h = 0.01 and rk45 once each) and compare each
+        /// integrator's fibers (and RK4's at h/4) with RK4's at h = 0.01.
         #[arg(long, value_name = "N")]
         fibers: Option<usize>,
         /// Also time the parallel algorithm at these levels ℓ (e.g. 1,2), on z 72…220: the
@@ -466,7 +471,8 @@ fn parse_integrator(s: &str) -> Result<Integrator, String> {
         "euler" => Ok(Integrator::Euler),
         "rk4" => Ok(Integrator::Rk4),
         "rk45" | "adaptive" => Ok(Integrator::Rk45),
-        _ => Err(format!("{s:?}: use euler, rk4 or rk45 (adaptive)")),
+        "hybrid" => Ok(Integrator::Hybrid),
+        _ => Err(format!("{s:?}: use hybrid, rk4, euler or rk45 (adaptive)")),
     }
 }
 
@@ -793,7 +799,7 @@ fn run(cli: &Cli) -> Result<()> {
                 rows.extend(myomesh_worker::bench::surface_repair(a, Some(surface), *repeat));
             }
             if let Some(n) = fibers {
-                rows.extend(myomesh_worker::bench::fibers(&spec, *n, 1));
+                rows.extend(myomesh_worker::bench::fibers(&spec, *n, *repeat));
             }
             if !parallel.is_empty() {
                 let z = myomesh_proto::spec::FiberSpec::default().z_range;
