@@ -3,7 +3,7 @@
 //! `laplace::solve` within the stated tolerance; and the iteration counts for ℓ = 0, 1, 2
 //! (1, 8, 64 ranks) with the same block per rank (`--ignored`, slow on two cores).
 
-use crate::support::{have_mpirun, is_child, run_child, serial};
+use crate::support::{is_child, require_mpirun, run_child, serial};
 use myomesh_worker::comm::{self, Comm, ReduceOp};
 use myomesh_worker::laplace::{self, Boundary, Element, LaplaceParams};
 use myomesh_worker::parallel::solve::{self, Layout, SolveParams};
@@ -17,8 +17,7 @@ const AGREE: f64 = 1e-6;
 #[test]
 fn laplace_agrees_on_one_and_eight_ranks() {
     let _one_at_a_time = serial();
-    if !have_mpirun() {
-        eprintln!("skipped: no mpirun");
+    if !require_mpirun() {
         return;
     }
     for n in [1, 8] {
@@ -35,7 +34,7 @@ fn laplace_agrees_on_one_and_eight_ranks() {
 #[ignore]
 fn laplace_iterations_scale() {
     let _one_at_a_time = serial();
-    if !have_mpirun() {
+    if !require_mpirun() {
         return;
     }
     for n in [1, 8, 64] {
