@@ -310,13 +310,15 @@ fn untangle_in_z(mesh: &mut HexMesh, r: usize) -> Result<usize, String> {
         let bad = bad_elements(mesh, r);
         let Some(&(bi, bj, bk)) = bad.first() else { return Ok(sweeps) };
         if sweeps >= 50 || nz < 3 {
-            let folded = (bk..=bk + 1)
-                .map(|k| improve::count_invalid(&mesh.slice(k), n))
-                .collect::<Vec<_>>();
+            let folded = |k: usize| improve::count_invalid(&mesh.slice(k), n);
             return Err(format!(
                 "{} inverted elements remain after {sweeps} z-smoothing sweeps, first \
-                 ({bi}, {bj}, {bk}) between slices {bk} and {} (folded quads in them: {folded:?})",
+                 ({bi}, {bj}, {bk}) between slices {bk} and {} (folded quads: {} in slice {bk}, \
+                 {} in slice {})",
                 bad.len(),
+                bk + 1,
+                folded(bk),
+                folded(bk + 1),
                 bk + 1
             ));
         }
