@@ -37,28 +37,9 @@ impl<'a> Slider<'a> {
         points: &[Point2],
         min_gap: f64,
     ) -> Option<Slider<'a>> {
-        let m = ring.points.len();
-        if domain == Domain::Circle1 || n < 3 || m < 3 || points.len() != n * n {
-            return None;
-        }
-        let size = crate::geom::Aabb2::of(&ring.points).diagonal().max(f64::MIN_POSITIVE);
-        let l = 4 * (n - 1);
-        let (mut nodes, mut t) = (vec![0; l], vec![0.0; l]);
-        let mut slot = vec![None; n * n];
-        for j in 0..n {
-            for i in 0..n {
-                if let Some(tb) = boundary_parameter(domain, n, i, j, m) {
-                    let b = (tb * (4 * (n - 1)) as f64 / m as f64).round() as usize;
-                    if b >= l || (ring.at(tb) - points[j * n + i]).norm() > 1e-9 * size {
-                        return None;
-                    }
-                    nodes[b] = j * n + i;
-                    t[b] = tb;
-                    slot[j * n + i] = Some(b);
-                }
-            }
-        }
-        Some(Slider { ring, nodes, t, slot, min_gap })
+        Self::with_parameters(ring, domain, n, points, min_gap, |p, tb, tol| {
+            ((ring.at(tb) - p).norm() <= tol).then_some(tb)
+        })
     }
 
     /// Like [`Slider::new`], but for a grid whose boundary nodes have slid: each slot's
@@ -72,6 +53,34 @@ impl<'a> Slider<'a> {
         points: &[Point2],
         min_gap: f64,
     ) -> Option<Slider<'a>> {
+        let mut s = Self::with_parameters(ring, domain, n, points, min_gap, |p, tb, tol| {
+            locate(ring, p, tb, tol)
+        })?;
+        let (l, mf) = (s.t.len(), ring.points.len() as f64);
+        if s.t[0] > 0.5 * mf {
+            s.t[0] -= mf; // slid back past the start point
+        }
+        for b in 1..l {
+            while s.t[b] <= s.t[b - 1] {
+                s.t[b] += mf;
+            }
+        }
+        if s.t[l - 1] >= s.t[0] + mf {
+            return None;
+        }
+        Some(s)
+    }
+
+    /// The slider whose slot parameters are `param(node position, unslid parameter,
+    /// tolerance)`; `None` where that is `None` or the grid does not fit (see [`Slider::new`]).
+    fn with_parameters(
+        ring: &'a BoundaryRing,
+        domain: Domain,
+        n: usize,
+        points: &[Point2],
+        min_gap: f64,
+        param: impl Fn(Point2, f64, f64) -> Option<f64>,
+    ) -> Option<Slider<'a>> {
         let m = ring.points.len();
         if domain == Domain::Circle1 || n < 3 || m < 3 || points.len() != n * n {
             return None;
@@ -84,27 +93,14 @@ impl<'a> Slider<'a> {
             for i in 0..n {
                 if let Some(tb) = boundary_parameter(domain, n, i, j, m) {
                     let b = (tb * (4 * (n - 1)) as f64 / m as f64).round() as usize;
-                    let tl = locate(ring, points[j * n + i], tb, 1e-9 * size)?;
                     if b >= l {
                         return None;
                     }
+                    t[b] = param(points[j * n + i], tb, 1e-9 * size)?;
                     nodes[b] = j * n + i;
-                    t[b] = tl;
                     slot[j * n + i] = Some(b);
                 }
             }
-        }
-        let mf = m as f64;
-        if t[0] > 0.5 * mf {
-            t[0] -= mf; // slid back past the start point
-        }
-        for b in 1..l {
-            while t[b] <= t[b - 1] {
-                t[b] += mf;
-            }
-        }
-        if t[l - 1] >= t[0] + mf {
-            return None;
         }
         Some(Slider { ring, nodes, t, slot, min_gap })
     }
