@@ -102,6 +102,17 @@ pub(super) const A: [[f64; 6]; 6] = [
     [35.0 / 384.0, 0.0, 500.0 / 1113.0, 125.0 / 192.0, -2187.0 / 6784.0, 11.0 / 84.0],
 ];
 
+/// The Butcher-tableau sum Σ_q a_{s,q}·k_q of Dormand–Prince stage `s` (1…6), without `h`.
+pub(super) fn stage_increment(k: &[Vector3; 7], s: usize) -> Vector3 {
+    let mut incr = Vector3::zeros();
+    for (q, &a) in A[s - 1].iter().enumerate().take(s) {
+        if a != 0.0 {
+            incr += k[q] * a;
+        }
+    }
+    incr
+}
+
 /// b − b̂: the error weights of k₁ … k₇.
 pub(super) const E: [f64; 7] = [
     71.0 / 57600.0,
@@ -336,13 +347,7 @@ impl Tracer<'_> {
         let mut k = [k1; 7];
         let mut at = *cur;
         for s in 1..7 {
-            let mut incr = Vector3::zeros();
-            for (q, &a) in A[s - 1].iter().enumerate().take(s) {
-                if a != 0.0 {
-                    incr += k[q] * a;
-                }
-            }
-            let x = cur.x + incr * h;
+            let x = cur.x + stage_increment(&k, s) * h;
             // Stages are located from the previous stage's element: they lie within one
             // step of each other. A stage beyond an end plane (the mesh ends there) sees
             // the field of the last element extrapolated; the step is clipped onto the

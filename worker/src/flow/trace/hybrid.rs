@@ -39,7 +39,7 @@
 //! with `MaxSteps` where RK4 would.
 
 use super::Termination;
-use super::adaptive::{A, E, Hermite};
+use super::adaptive::{E, Hermite, stage_increment};
 use super::integrate::Tracer;
 use super::locate::Located;
 use crate::geom::{Point3, Vector3};
@@ -145,13 +145,7 @@ impl Tracer<'_> {
         let mut k = [k1; 7];
         let mut at = *cur;
         for s in 1..7 {
-            let mut incr = Vector3::zeros();
-            for (q, &a) in A[s - 1].iter().enumerate().take(s) {
-                if a != 0.0 {
-                    incr += k[q] * a;
-                }
-            }
-            let x = cur.x + incr * h;
+            let x = cur.x + stage_increment(&k, s) * h;
             match self.geom.in_cell(x, cur.cell, at.xi, &self.params.newton) {
                 Ok(loc) => {
                     k[s] = self.direction(&loc, sign)?;
