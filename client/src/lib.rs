@@ -193,13 +193,7 @@ impl Client {
 
     /// `POST /v1/surfaces`: streams the file (never held in memory whole).
     pub async fn upload_surface(&self, path: &Path) -> Result<SurfaceInfo, ClientError> {
-        let io = |source| ClientError::Io { path: path.to_path_buf(), source };
-        let file = tokio::fs::File::open(path).await.map_err(io)?;
-        let len = file.metadata().await.map_err(io)?.len();
-        let body = reqwest::Body::wrap_stream(tokio_util::io::ReaderStream::with_capacity(
-            file,
-            256 * 1024,
-        ));
+        let (body, len) = file_body(path).await?;
         let rb = self
             .request(reqwest::Method::POST, "v1/surfaces")
             .header(header::CONTENT_TYPE, "application/octet-stream")
@@ -373,6 +367,15 @@ pub(crate) fn seg(s: &str) -> String {
         }
     }
     out
+}
+
+/// A file as a streamed request body (256 KiB chunks, never held whole) and its length.
+pub(crate) async fn file_body(path: &Path) -> Result<(reqwest::Body, u64), ClientError> {
+    let io = |source| ClientError::Io { path: path.to_path_buf(), source };
+    let file = tokio::fs::File::open(path).await.map_err(io)?;
+    let len = file.metadata().await.map_err(io)?.len();
+    let stream = tokio_util::io::ReaderStream::with_capacity(file, 256 * 1024);
+    Ok((reqwest::Body::wrap_stream(stream), len))
 }
 
 async fn json_of<T: DeserializeOwned>(resp: reqwest::Response) -> Result<T, ClientError> {

@@ -2,7 +2,7 @@
 //! fetch its surface, report progress, upload artifacts and finish.
 
 use crate::download::sha256_file;
-use crate::{Client, ClientError, seg};
+use crate::{Client, ClientError, file_body, seg};
 use myomesh_proto::api::{
     ArtifactInfo, Complete, EventKind, Fail, Lease, LeaseReply, PoolRegister, PoolRegistered,
     WorkerEvents,
@@ -69,12 +69,7 @@ impl Client {
     ) -> Result<ArtifactInfo, ClientError> {
         let io = |source| ClientError::Io { path: path.to_path_buf(), source };
         let sha = sha256_file(path).await.map_err(io)?;
-        let file = tokio::fs::File::open(path).await.map_err(io)?;
-        let len = file.metadata().await.map_err(io)?.len();
-        let body = reqwest::Body::wrap_stream(tokio_util::io::ReaderStream::with_capacity(
-            file,
-            256 * 1024,
-        ));
+        let (body, len) = file_body(path).await?;
         let rb = self
             .request(Method::PUT, &artifact_path(lease_id, name))
             .header(header::CONTENT_TYPE, "application/octet-stream")

@@ -207,7 +207,7 @@ fn every_command_and_its_exit_code() {
     assert_eq!(d.spec.surface, up.id);
 
     // Submit without waiting; the same Idempotency-Key gives the same job.
-    let o = s.cli(&[
+    let submit = [
         "--json",
         "submit",
         stl,
@@ -217,20 +217,10 @@ fn every_command_and_its_exit_code() {
         "24",
         "--idempotency-key",
         "k1",
-    ]);
-    let job: JobInfo = json(ok(&o));
+    ];
+    let job: JobInfo = json(ok(&s.cli(&submit)));
     assert_eq!((job.state, job.spec.mesh.grid), (JobState::Queued, 7));
-    let again: JobInfo = json(ok(&s.cli(&[
-        "--json",
-        "submit",
-        stl,
-        "--grid",
-        "7",
-        "--points-per-ring",
-        "24",
-        "--idempotency-key",
-        "k1",
-    ])));
+    let again: JobInfo = json(ok(&s.cli(&submit)));
     assert_eq!(again.id, job.id);
     assert_eq!(
         stdout(ok(&s.cli(&["submit", stl]))).lines().count(),

@@ -12,6 +12,7 @@
 //! * [`volume`], [`msh`], [`inp`], [`xdmf`] — hexahedral volume meshes and their writers
 //!   (VTK `.vtu` in [`vtk`], Gmsh MSH 4.1, Abaqus `.inp`, XDMF with raw binary data).
 //! * [`api`] — the HTTP service's wire types (server, client and worker pools).
+//! * [`args`] — command-line value syntax (ranges, vectors) shared by worker and client.
 //!
 //! This is the only crate of the workspace that serializes (serde); the pipeline in
 //! `myomesh-worker` fills these types and never formats bytes itself.
@@ -29,5 +30,7 @@ pub mod msh;
 pub mod inp;
 pub mod xdmf;
 pub mod api;
-#[cfg(test)]
-mod test_support;
+pub mod args;
+/// Fixtures for the tests of every crate: the shared data folder and self-cleaning temp dirs.
+#[doc(hidden)]
+pub mod test_support;

@@ -180,12 +180,7 @@ pub fn min_corner_det(points: &[[f64; 3]], cell: &[u32]) -> f64 {
             let (a, b) = (p(c), p(NEXT[c][d]));
             e[d] = [sign * (b[0] - a[0]), sign * (b[1] - a[1]), sign * (b[2] - a[2])];
         }
-        let cross = [
-            e[0][1] * e[1][2] - e[0][2] * e[1][1],
-            e[0][2] * e[1][0] - e[0][0] * e[1][2],
-            e[0][0] * e[1][1] - e[0][1] * e[1][0],
-        ];
-        min = min.min(cross[0] * e[2][0] + cross[1] * e[2][1] + cross[2] * e[2][2]);
+        min = min.min(det3(e));
     }
     min
 }
@@ -223,14 +218,19 @@ pub fn min_quadratic_det(points: &[[f64; 3]], cell: &[u32]) -> f64 {
                 }
             }
         }
-        let cross = [
-            e[0][1] * e[1][2] - e[0][2] * e[1][1],
-            e[0][2] * e[1][0] - e[0][0] * e[1][2],
-            e[0][0] * e[1][1] - e[0][1] * e[1][0],
-        ];
-        min = min.min(cross[0] * e[2][0] + cross[1] * e[2][1] + cross[2] * e[2][2]);
+        min = min.min(det3(e));
     }
     min
+}
+
+/// det(e₀, e₁, e₂) = (e₀ × e₁) · e₂.
+fn det3(e: [[f64; 3]; 3]) -> f64 {
+    let cross = [
+        e[0][1] * e[1][2] - e[0][2] * e[1][1],
+        e[0][2] * e[1][0] - e[0][0] * e[1][2],
+        e[0][0] * e[1][1] - e[0][1] * e[1][0],
+    ];
+    cross[0] * e[2][0] + cross[1] * e[2][1] + cross[2] * e[2][2]
 }
 
 #[cfg(test)]

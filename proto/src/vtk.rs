@@ -192,31 +192,7 @@ pub fn write_unstructured_hexes(
     }
     check_fields(cell_data, cells.len(), "cell")?;
     let connectivity: Vec<i64> = cells.as_flattened().iter().map(|&n| i64::from(n)).collect();
-    let offsets: Vec<i64> = (1..=cells.len() as i64).map(|c| 8 * c).collect();
-    let types = vec![VTK_HEXAHEDRON; cells.len()];
-
-    write_atomically(path, |xml| {
-        xml.open("UnstructuredGrid")?;
-        xml.line(1, "<UnstructuredGrid>")?;
-        xml.line(
-            2,
-            &format!(
-                r#"<Piece NumberOfPoints="{}" NumberOfCells="{}">"#,
-                points.len(),
-                cells.len()
-            ),
-        )?;
-        xml.fields("CellData", cell_data)?;
-        xml.points(points)?;
-        xml.line(3, "<Cells>")?;
-        xml.data_array(4, &DataArray::new("connectivity", 1, Values::I64(&connectivity)))?;
-        xml.data_array(4, &DataArray::new("offsets", 1, Values::I64(&offsets)))?;
-        xml.data_array(4, &DataArray::new("types", 1, Values::U8(&types)))?;
-        xml.line(3, "</Cells>")?;
-        xml.line(2, "</Piece>")?;
-        xml.line(1, "</UnstructuredGrid>")?;
-        xml.close()
-    })
+    write_vtu(path, points, (8, VTK_HEXAHEDRON), &connectivity, &[], cell_data)
 }
 
 /// Reorders a hexahedron's nodes from lexicographic order (node `x + 2y + 4z` at local
@@ -247,11 +223,8 @@ pub fn write_volume_vtu(
         HexOrder::Linear => VTK_HEXAHEDRON,
         HexOrder::Quadratic => VTK_TRIQUADRATIC_HEXAHEDRON,
     };
-    let n_cells = mesh.n_cells();
     let connectivity: Vec<i64> = mesh.cells.iter().map(|&v| i64::from(v)).collect();
-    let offsets: Vec<i64> = (1..=n_cells as i64).map(|c| n as i64 * c).collect();
-    let types = vec![cell_type; n_cells];
-    let mut group = vec![0i32; n_cells];
+    let mut group = vec![0i32; mesh.n_cells()];
     for (g, cells) in mesh.groups.iter().enumerate() {
         group[cells.first..cells.first + cells.count].fill(g as i32);
     }
@@ -259,18 +232,35 @@ pub fn write_volume_vtu(
         NamedField::vectors("fiber_direction", &mesh.fiber_direction),
         NamedField::ints("group", &group),
     ];
+    write_vtu(path, &mesh.points, (n, cell_type), &connectivity, point_data, &cell_data)
+}
+
+/// The `.vtu` body shared by the writers above: cells of one type with `nodes` points each
+/// (`shape` = (nodes, VTK cell type)), connectivity flattened in VTK order; fields checked.
+fn write_vtu(
+    path: &Path,
+    points: &[[f64; 3]],
+    shape: (usize, u8),
+    connectivity: &[i64],
+    point_data: &[NamedField],
+    cell_data: &[NamedField],
+) -> io::Result<()> {
+    let (nodes, cell_type) = shape;
+    let n_cells = connectivity.len() / nodes;
+    let offsets: Vec<i64> = (1..=n_cells as i64).map(|c| nodes as i64 * c).collect();
+    let types = vec![cell_type; n_cells];
     write_atomically(path, |xml| {
         xml.open("UnstructuredGrid")?;
         xml.line(1, "<UnstructuredGrid>")?;
         xml.line(
             2,
-            &format!(r#"<Piece NumberOfPoints="{}" NumberOfCells="{n_cells}">"#, mesh.points.len()),
+            &format!(r#"<Piece NumberOfPoints="{}" NumberOfCells="{n_cells}">"#, points.len()),
         )?;
         xml.fields("PointData", point_data)?;
-        xml.fields("CellData", &cell_data)?;
-        xml.points(&mesh.points)?;
+        xml.fields("CellData", cell_data)?;
+        xml.points(points)?;
         xml.line(3, "<Cells>")?;
-        xml.data_array(4, &DataArray::new("connectivity", 1, Values::I64(&connectivity)))?;
+        xml.data_array(4, &DataArray::new("connectivity", 1, Values::I64(connectivity)))?;
         xml.data_array(4, &DataArray::new("offsets", 1, Values::I64(&offsets)))?;
         xml.data_array(4, &DataArray::new("types", 1, Values::U8(&types)))?;
         xml.line(3, "</Cells>")?;

@@ -7,6 +7,7 @@
 
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
+use myomesh_proto::args::parse_vec3;
 use myomesh_proto::spec::{
     Domain, ElementOrder, FiberAlgorithm, FiberSpec, FlowBoundary, GradientSource, Integrator,
     JobSpec, MeshSpec, MultipleLoops, Triangulation,
@@ -410,20 +411,9 @@ struct MeshArgs {
     timestamp: Option<i64>,
 }
 
+/// `BOTTOM:TOP` as the pipeline's `(bottom, top)`.
 fn parse_range(s: &str) -> Result<(f64, f64), String> {
-    let (a, b) =
-        s.split_once(':').ok_or_else(|| format!("{s:?}: expected BOTTOM:TOP, e.g. 40:260"))?;
-    let f =
-        |v: &str| v.trim().parse::<f64>().map_err(|_| format!("{v:?} in {s:?} is not a number"));
-    Ok((f(a)?, f(b)?))
-}
-
-fn parse_vec3(s: &str) -> Result<[f64; 3], String> {
-    let v: Vec<f64> = s
-        .split(',')
-        .map(|x| x.trim().parse::<f64>().map_err(|_| format!("{x:?} in {s:?} is not a number")))
-        .collect::<Result<_, _>>()?;
-    v.try_into().map_err(|_| format!("{s:?}: expected X,Y,Z"))
+    myomesh_proto::args::parse_range(s).map(|[a, b]| (a, b))
 }
 
 fn parse_algorithm(s: &str) -> Result<FiberAlgorithm, String> {

@@ -5,6 +5,7 @@
 
 use anyhow::{Context, Result};
 use clap::Args;
+use myomesh_proto::args::{parse_range, parse_vec3};
 use myomesh_proto::spec::{
     Domain, ElementOrder, FiberAlgorithm, FiberSpec, FlowBoundary, GradientSource, Integrator,
     JobSpec, MultipleLoops, Triangulation,
@@ -216,22 +217,6 @@ fn read_spec(path: &Path) -> Result<JobSpec> {
 fn parse_enum<T: DeserializeOwned>(s: &str) -> Result<T, String> {
     serde_json::from_value(serde_json::Value::String(s.to_string()))
         .map_err(|e| format!("{s:?}: {e}").replace("unknown variant", "unknown value"))
-}
-
-fn parse_range(s: &str) -> Result<[f64; 2], String> {
-    let (a, b) =
-        s.split_once(':').ok_or_else(|| format!("{s:?}: expected BOTTOM:TOP, e.g. 40:260"))?;
-    let f =
-        |v: &str| v.trim().parse::<f64>().map_err(|_| format!("{v:?} in {s:?} is not a number"));
-    Ok([f(a)?, f(b)?])
-}
-
-fn parse_vec3(s: &str) -> Result<[f64; 3], String> {
-    let v: Vec<f64> = s
-        .split(',')
-        .map(|x| x.trim().parse::<f64>().map_err(|_| format!("{x:?} in {s:?} is not a number")))
-        .collect::<Result<_, _>>()?;
-    v.try_into().map_err(|_| format!("{s:?}: expected X,Y,Z"))
 }
 
 #[cfg(test)]

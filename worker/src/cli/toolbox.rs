@@ -5,6 +5,7 @@
 
 use anyhow::{Context, Result};
 use clap::Subcommand;
+use myomesh_proto::args::{parse_range, parse_vec3};
 use myomesh_worker::output::timestamp;
 use myomesh_worker::toolbox::examine::{ExamineParams, examine};
 use myomesh_worker::toolbox::export;
@@ -484,20 +485,6 @@ fn examine_text(r: &myomesh_proto::toolbox::ExamineReport) -> String {
         s += &format!("  wrote {p}\n");
     }
     s
-}
-
-fn parse_range(s: &str) -> Result<[f64; 2], String> {
-    let (a, b) = s.split_once(':').ok_or_else(|| format!("{s:?}: use BOTTOM:TOP"))?;
-    let p = |v: &str| v.trim().parse::<f64>().map_err(|e| format!("{v:?}: {e}"));
-    Ok([p(a)?, p(b)?])
-}
-
-fn parse_vec3(s: &str) -> Result<[f64; 3], String> {
-    let v: Vec<f64> = s
-        .split(',')
-        .map(|v| v.trim().parse::<f64>().map_err(|e| format!("{v:?}: {e}")))
-        .collect::<Result<_, _>>()?;
-    v.try_into().map_err(|_| format!("{s:?}: use X,Y,Z"))
 }
 
 fn parse_usize3(s: &str) -> Result<[usize; 3], String> {

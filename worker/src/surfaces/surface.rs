@@ -544,11 +544,10 @@ impl fmt::Display for SurfaceReport {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::path::PathBuf;
 
     /// Reads one of the shared real-data STL files (`../shared/data`, ref §7).
     fn read_shared_stl(name: &str) -> Vec<SoupTriangle> {
-        let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data").join(name);
+        let path = myomesh_proto::test_support::data_file(name);
         let mesh = myomesh_proto::stl::read_stl_file(&path, Default::default())
             .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
         mesh.triangles

@@ -155,22 +155,9 @@ impl RandomReader {
         count: usize,
         out: &mut Vec<[f64; 3]>,
     ) -> Result<(), ToolError> {
-        let len = self.layout.fiber_len() as usize * count;
-        self.bytes.resize(len, 0);
         let offset = HEADER_LEN as u64 + first as u64 * self.layout.fiber_len();
-        let io_err = |source| FiberError::Io { path: self.path.display().to_string(), source };
-        self.file.seek(SeekFrom::Start(offset)).map_err(io_err)?;
-        self.file.read_exact(&mut self.bytes).map_err(io_err)?;
-        out.clear();
-        out.extend(self.bytes.chunks_exact(POINT_LEN as usize).map(decode_point));
-        if out.iter().any(|p| !p.iter().all(|c| c.is_finite())) {
-            return Err(ToolError::Input(format!(
-                "{}: a fiber among {first}..{} has a non-finite coordinate",
-                self.path.display(),
-                first + count
-            )));
-        }
-        Ok(())
+        let len = self.layout.fiber_len() as usize * count;
+        self.read_at(offset, len, out, || format!("a fiber among {first}..{}", first + count))
     }
 
     /// Reads points `first..first + count` of fiber `f` (linear index) into `out`.
@@ -181,9 +168,21 @@ impl RandomReader {
         count: usize,
         out: &mut Vec<[f64; 3]>,
     ) -> Result<(), ToolError> {
-        self.bytes.resize(count * POINT_LEN as usize, 0);
         let offset =
             HEADER_LEN as u64 + f as u64 * self.layout.fiber_len() + first as u64 * POINT_LEN;
+        self.read_at(offset, count * POINT_LEN as usize, out, || format!("fiber {f}"))
+    }
+
+    /// Reads `len` bytes at `offset` as points into `out` (replacing its content); a
+    /// non-finite coordinate is an input error naming `whose()` points they are.
+    fn read_at(
+        &mut self,
+        offset: u64,
+        len: usize,
+        out: &mut Vec<[f64; 3]>,
+        whose: impl FnOnce() -> String,
+    ) -> Result<(), ToolError> {
+        self.bytes.resize(len, 0);
         let io_err = |source| FiberError::Io { path: self.path.display().to_string(), source };
         self.file.seek(SeekFrom::Start(offset)).map_err(io_err)?;
         self.file.read_exact(&mut self.bytes).map_err(io_err)?;
@@ -191,8 +190,9 @@ impl RandomReader {
         out.extend(self.bytes.chunks_exact(POINT_LEN as usize).map(decode_point));
         if out.iter().any(|p| !p.iter().all(|c| c.is_finite())) {
             return Err(ToolError::Input(format!(
-                "{}: fiber {f} has a non-finite coordinate",
-                self.path.display()
+                "{}: {} has a non-finite coordinate",
+                self.path.display(),
+                whose()
             )));
         }
         Ok(())

@@ -78,18 +78,7 @@ fn surface_cleans_the_atlas_export_into_a_closed_biceps() {
     assert_eq!(json_number(&report, "output_triangles"), 3840.0, "{report}");
     assert!(report.contains("\"closed\": true"), "{report}");
     // The cleaned surface meshes like biceps_full (z shifted by −635).
-    let o = worker(&[
-        "mesh3d",
-        "--surface",
-        out.to_str().unwrap(),
-        "--z-range",
-        "-563:-415",
-        "--out",
-        dir.path("m").to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let q = std::fs::read_to_string(dir.path("m/quality.json")).unwrap();
-    assert_eq!(json_number(&q, "inverted_elements"), 0.0, "{q}");
+    meshes_without_inversions(&out, "-563:-415", &dir.path("m"));
 }
 
 #[test]
@@ -116,18 +105,7 @@ fn spline_fits_without_a_seam_and_the_mesher_uses_it() {
             assert!(angle > 1.0, "the plain fit has a seam kink: {r}");
         }
     }
-    let o = worker(&[
-        "mesh3d",
-        "--surface",
-        dir.path("periodic.stl").to_str().unwrap(),
-        "--z-range",
-        "80:210",
-        "--out",
-        dir.path("m").to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let q = std::fs::read_to_string(dir.path("m/quality.json")).unwrap();
-    assert_eq!(json_number(&q, "inverted_elements"), 0.0, "{q}");
+    meshes_without_inversions(&dir.path("periodic.stl"), "80:210", &dir.path("m"));
 }
 
 #[test]
@@ -242,4 +220,20 @@ fn one_spec_from_the_atlas_export_to_muscle_and_fat() {
     for f in ["mesh.vts", "fat.vts", "fat.bin"] {
         assert!(dir.path("o").join(f).is_file(), "{f}");
     }
+}
+
+/// `mesh3d` of `surface` over `z_range` into `out` succeeds with no inverted element.
+fn meshes_without_inversions(surface: &std::path::Path, z_range: &str, out: &std::path::Path) {
+    let o = worker(&[
+        "mesh3d",
+        "--surface",
+        surface.to_str().unwrap(),
+        "--z-range",
+        z_range,
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let q = std::fs::read_to_string(out.join("quality.json")).unwrap();
+    assert_eq!(json_number(&q, "inverted_elements"), 0.0, "{q}");
 }

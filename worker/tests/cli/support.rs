@@ -3,19 +3,7 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-/// The shared data folder (`../shared/data` from the workspace root), or `MYOMESH_DATA`.
-pub fn data(name: &str) -> PathBuf {
-    let dir = std::env::var_os("MYOMESH_DATA")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data"));
-    let path = dir.join(name);
-    assert!(
-        path.is_file(),
-        "test data {} is missing (set MYOMESH_DATA to the shared data folder)",
-        path.display()
-    );
-    path
-}
+pub use myomesh_proto::test_support::data_file as data;
 
 /// A fresh, empty directory under the target dir, removed when dropped.
 pub struct Scratch(pub PathBuf);

@@ -5,11 +5,8 @@ use super::*;
 use crate::geom::{Point3, Vector3};
 use crate::surface::{SoupTriangle, from_triangles};
 use crate::synth::{MuscleShape, Resolution};
-use std::path::PathBuf;
 
-fn shared(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data").join(name)
-}
+use myomesh_proto::test_support::data_file as shared;
 
 fn read(name: &str, params: &SurfaceParams) -> Surface {
     let soup = myomesh_proto::stl::read_stl_file(&shared(name), Default::default())
