@@ -64,19 +64,18 @@ fn cdt_circle2_has_no_inverted_element() {
 }
 
 #[test]
-fn improvement_raises_validity_and_beats_the_originals_angles() {
+fn improvement_raises_validity_and_keeps_the_defaults_quality() {
     let dir = Scratch::new("fan-circle2-improve");
     let o = biceps("fan", "circle2", &["--improve"], &dir);
     assert!(o.status.success(), "{}", stderr(&o));
     let q = std::fs::read_to_string(dir.path("out/quality.json")).unwrap();
-    // The original with improvement: 0.163 / 0.0190 / 0.218, and inverted elements. Ours puts
-    // validity first (per-slice corners where the ring turns, the stacked max-min pass): 0
-    // inverted, min scaled Jacobian 0.049 (default 0.0137), better angles, but longer-edge
-    // spread (0.199 / 0.032; README "Known gaps"): bounded here by the default mesh's.
+    // Issue 9: --improve gives 0 inverted and min scaled Jacobian >= 0.1 (measured 0.1205;
+    // default 0.0137), with quality no worse than the default's (0.236 / 0.241; measured
+    // 0.223 / 0.220, the original with improvement 0.163 / 0.218 and inverted elements).
     assert_eq!(json_number(&q, "inverted_elements"), 0.0, "{q}");
-    assert!(json_number(&q, "min_scaled_jacobian") >= 0.04, "{q}");
-    assert!(json_number(&q, "angle_variance") <= 0.218, "{q}");
-    assert!(json_number(&q, "rel_length_std") <= 0.237, "{q}");
+    assert!(json_number(&q, "min_scaled_jacobian") >= 0.1, "{q}");
+    assert!(json_number(&q, "angle_variance") <= 0.241, "{q}");
+    assert!(json_number(&q, "rel_length_std") <= 0.236, "{q}");
     assert!(json_number(&q, "length_variance") <= 0.0459, "{q}");
 }
 
