@@ -441,3 +441,75 @@ impl Stack<'_, '_> {
         out
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A flat 30 × 12 ellipse of 400 points turned by `angle`, at height z.
+    fn flat_ring(index: usize, z: f64, angle: f64) -> Ring {
+        let (c, s) = (angle.cos(), angle.sin());
+        let points = (0..400)
+            .map(|k| {
+                let t = std::f64::consts::TAU * k as f64 / 400.0;
+                let (x, y) = (30.0 * t.cos(), 12.0 * t.sin());
+                Point2::new(c * x - s * y, s * x + c * y)
+            })
+            .collect();
+        Ring { index, z, points }
+    }
+
+    fn corner_turn(points: &[Point2], q: usize) -> f64 {
+        let m = points.len();
+        let (a, b, c) = (points[(q + m - 1) % m], points[q], points[(q + 1) % m]);
+        let (u, v) = (b - a, c - b);
+        cross2(u, v) / (u.norm() * v.norm())
+    }
+
+    #[test]
+    fn corners_follow_a_turning_flat_section_and_turn_by_the_floor() {
+        // A flat section that turns by π along z (like synth's `twisted`): the equidistant
+        // corners of the seed would land on the flat sides on some slices (turn sine ≈ 0.05);
+        // here every corner of every slice turns by at least the floor, up to the slack of the
+        // polygon against the fine ring, and the boundary points keep their order.
+        let rings: Vec<Ring> = (0..21)
+            .map(|k| flat_ring(k, 13.0 * k as f64, std::f64::consts::PI * k as f64 / 20.0))
+            .collect();
+        let m = 40;
+        let params = BoundaryParams {
+            points_per_ring: m,
+            start_x: None,
+            grid_corners: vec![0.0, 10.0, 20.0, 30.0],
+        };
+        let cp = CornerParams::default();
+        let out = sample_turned(&rings, &params, &cp).unwrap();
+        let mut worst = f64::INFINITY;
+        for b in &out {
+            assert_eq!(b.points.len(), m);
+            for q in [0, 10, 20, 30] {
+                worst = worst.min(corner_turn(&b.points, q));
+            }
+            // Counter-clockwise and simple: every turn of the polygon is positive on a convex
+            // ring, so no two points swapped.
+            assert!((0..m).all(|q| corner_turn(&b.points, q) > 0.0), "slice {}", b.index);
+        }
+        assert!(worst >= 0.9 * cp.floor, "worst corner turn {worst}");
+    }
+
+    #[test]
+    fn per_corner_gaps_keep_each_side_and_its_order() {
+        // arc_of with different gaps at the two ends of a side: the corners stay where they
+        // are, the side's parameter units increase, and the gaps are the first / last units.
+        let c = [0.0, 10.0, 20.0, 30.0];
+        let s = [0.0, 100.0, 200.0, 300.0];
+        let gaps = [2.0, 1.0, 1.5, 1.0];
+        let a: Vec<f64> = (0..=40).map(|t| arc_of(t as f64, &c, &s, 40, 400.0, &gaps)).collect();
+        assert!(a.windows(2).all(|w| w[1] > w[0]), "{a:?}");
+        for (q, &cq) in c.iter().enumerate() {
+            assert!((a[cq as usize] - s[q]).abs() < 1e-9);
+        }
+        assert!((a[1] - a[0] - 20.0).abs() < 1e-9); // side 0 starts with gap 2 (spacing 10)
+        assert!((a[20] - a[19] - 15.0).abs() < 1e-9); // side 1 ends with corner 2's gap 1.5
+        assert!((a[40] - 400.0).abs() < 1e-9);
+    }
+}
