@@ -26,6 +26,7 @@
 
 pub mod border;
 pub mod level;
+pub mod repair;
 pub mod solve;
 pub mod streams;
 pub mod write;

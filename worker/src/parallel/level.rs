@@ -4,6 +4,7 @@
 //! then trace ([`super::streams`]).
 
 use super::border::{self, Border};
+use super::repair;
 use super::solve;
 use super::streams::{self, Local};
 use super::{Context, Counts, LevelReport, Place, checkpoint, tags};
@@ -189,12 +190,26 @@ fn refine_and_mesh(
     place: Place,
     parent: &Border,
 ) -> Result<(Border, HexMesh), String> {
+    dump_parent(ctx, place, parent);
+    let border = refine_border(ctx, parent)?;
+    ctx.injected(place.rank, place.level, "mesh")?;
+    let mut border = border;
+    let mut mesh = mesh_slices(ctx, place, &mut border)?;
+    untangle_in_z(ctx, place, &mut border, &mut mesh).map_err(|e| {
+        format!("subdomain ({}, {}, {}) of level {}: {e}", place.x, place.y, place.z, place.level)
+    })?;
+    Ok((border, mesh))
+}
+
+/// Step 01: the parent's border refined (new surface points on the section), grid corners
+/// moved where the ring turns convexly.
+fn refine_border(ctx: &Context, parent: &Border) -> Result<Border, String> {
     let mut err = None;
     // A new surface point goes to the middle, in arc length, of the shorter section arc
     // between its two neighbours (the nearest section point to the chord's midpoint can lie
     // beyond a neighbour where the section curves sharply, near the muscle's ends, and the
     // reversed pair folds the subdomain's boundary quad there).
-    let border = parent.refined_between(&mut |_, z, a, b| match ctx.section(z) {
+    let mut border = parent.refined_between(&mut |_, z, a, b| match ctx.section(z) {
         Ok(poly) => border::arc_midpoint(&poly, a, b),
         Err(e) => {
             err = Some(e);
@@ -204,9 +219,17 @@ fn refine_and_mesh(
     if let Some(e) = err {
         return Err(e);
     }
-    let mut border = border;
     convex_corners(ctx, &mut border)?;
-    ctx.injected(place.rank, place.level, "mesh")?;
+    Ok(border)
+}
+
+/// Step 02: every slice of the refined border meshed by Alg. 1 with its boundary fixed,
+/// fixed and smoothed, stacked.
+/// Folds left with the border fixed are repaired with the subdomain's own surface nodes free
+/// ([`repair::unfold_slice`]); where those move, `border` follows the mesh.
+fn mesh_slices(ctx: &Context, place: Place, border: &mut Border) -> Result<HexMesh, String> {
+    let own = repair::own_surface_nodes(border);
+    let (n, nz) = (border.n, border.z.len());
     let params = MeshParams::default();
     // The slices are meshed without improvement, which then runs with the boundary nodes
     // fixed: they are the border points shared with the neighbouring subdomains (the
@@ -214,12 +237,12 @@ fn refine_and_mesh(
     let sp = SliceParams {
         method: ctx.mesh.triangulation,
         domain: ctx.mesh.domain,
-        n: border.n,
+        n,
         improve: SliceImprove::None,
         params: &params,
     };
     let mut grids = Vec::with_capacity(border.z.len());
-    for (k, (ring, &z)) in border.rings.iter().zip(&border.z).enumerate() {
+    for (k, (ring, &z)) in border.rings.iter_mut().zip(&border.z).enumerate() {
         let br = BoundaryRing { index: k, z, points: ring.clone() };
         // A subdomain slice need not be star-shaped: where the centre fan does not exist, the
         // constrained Delaunay triangulation takes over for that slice.
@@ -234,7 +257,7 @@ fn refine_and_mesh(
         let mut g = g;
         // Seeded by the global slice index: the slice shared with the z-neighbour (this
         // subdomain's top, its bottom) is meshed identically on both ranks.
-        let global_k = place.z * (border.z.len() - 1) + k;
+        let global_k = place.z * (nz - 1) + k;
         // With the border fixed, the constrained quality pass (off in the serial mesher, where
         // boundary nodes slide) lowers the fibers' angle variance: ℓ = 1 on the biceps,
         // 17 × 17: 0.162 with 8 sweeps, 0.194 without.
@@ -244,157 +267,72 @@ fn refine_and_mesh(
             ..params.improve.clone()
         };
         if ctx.spec.improve_mesh {
-            improve::untangle_on_ring(&mut g.points, border.n, None, ctx.mesh.domain, &ip);
-            improve::improve_on_ring(&mut g.points, border.n, None, ctx.mesh.domain, &ip);
+            improve::untangle_on_ring(&mut g.points, n, None, ctx.mesh.domain, &ip);
+            improve::improve_on_ring(&mut g.points, n, None, ctx.mesh.domain, &ip);
         } else if ctx.mesh.untangle {
-            improve::untangle_on_ring(&mut g.points, border.n, None, ctx.mesh.domain, &ip);
+            improve::untangle_on_ring(&mut g.points, n, None, ctx.mesh.domain, &ip);
+        }
+        if ctx.spec.improve_mesh || ctx.mesh.untangle {
+            repair::unfold_slice(&mut g.points, n, &own, &ctx.section(z)?, &ip.untangle);
+            for (b, p) in ring.iter_mut().enumerate() {
+                let (i, j) = border::ring_node(n, b);
+                *p = g.points[j * n + i];
+            }
         }
         grids.push(g.points);
     }
-    let mut mesh = HexMesh::from_slices(border.n, &grids, &border.z).map_err(|e| e.to_string())?;
-    untangle_in_z(&mut mesh, ctx.spec.refinement.max(1)).map_err(|e| {
-        format!("subdomain ({}, {}, {}) of level {}: {e}", place.x, place.y, place.z, place.level)
-    })?;
-    Ok((border, mesh))
-}
-
-/// Elements (i, j, k) of `mesh` that the Laplace solve would reject: refined `rr` times
-/// (trilinearly, like the solver's mesh), some refined element has det J ≤ 0 at one of its
-/// 2³ Gauss points (the solver's test).
-pub fn bad_elements(mesh: &HexMesh, rr: usize) -> Vec<(usize, usize, usize)> {
-    let rr = rr.max(1);
-    let fine = laplace::refine(mesh, rr);
-    let [ex, ey, ez] = fine.elements();
-    let g = [0.5 - 0.5 / 3f64.sqrt(), 0.5 + 0.5 / 3f64.sqrt()];
-    let mut bad = Vec::new();
-    for k in 0..ez {
-        for j in 0..ey {
-            for i in 0..ex {
-                let x = |a: usize, b: usize, c: usize| fine.node(i + a, j + b, k + c).coords;
-                let ok = (0..8).all(|q| {
-                    let xi = [g[q & 1], g[(q >> 1) & 1], g[q >> 2]];
-                    let mut jac = [crate::geom::Vector3::zeros(); 3];
-                    for c in 0..8 {
-                        let ab = [c & 1, (c >> 1) & 1, c >> 2];
-                        let w = |d: usize| if ab[d] == 1 { xi[d] } else { 1.0 - xi[d] };
-                        let s = |d: usize| if ab[d] == 1 { 1.0 } else { -1.0 };
-                        let p = x(ab[0], ab[1], ab[2]);
-                        jac[0] += p * (s(0) * w(1) * w(2));
-                        jac[1] += p * (w(0) * s(1) * w(2));
-                        jac[2] += p * (w(0) * w(1) * s(2));
-                    }
-                    jac[0].cross(&jac[1]).dot(&jac[2]) > 0.0
-                });
-                if !ok {
-                    bad.push((i / rr, j / rr, k / rr));
-                }
-            }
-        }
-    }
-    bad.dedup();
-    bad.sort_unstable();
-    bad.dedup();
-    bad
+    HexMesh::from_slices(n, &grids, &border.z).map_err(|e| e.to_string())
 }
 
 /// Hexahedra between valid slices can still invert where consecutive slices shear against
-/// each other (a node line that jumps sideways between two heights). Smooths the node lines
-/// of the interior nodes in z (slices 1..nz−2; the first and last slice are shared with the
-/// z-neighbours, the boundary nodes with the lateral ones) around the bad elements, a move
-/// kept only if its slice stays without folded quads, until no element is bad. Errs naming
-/// the slice and element if that does not succeed.
-fn untangle_in_z(mesh: &mut HexMesh, r: usize) -> Result<usize, String> {
+/// each other (a node line that jumps sideways between two heights), and the solver rejects an
+/// element inverted at a Gauss point of its refined sub-elements even when its corners are
+/// fine. [`repair::untangle_hexes`] moves the nodes around them in their slices, never making
+/// the mesh worse: interior nodes and the subdomain's own surface nodes (kept inside the
+/// cross-section), of every slice not shared with a z-neighbour. `border` follows the moved
+/// surface nodes. Errs naming the element and its slices if inverted elements remain.
+fn untangle_in_z(
+    ctx: &Context,
+    place: Place,
+    border: &mut Border,
+    mesh: &mut HexMesh,
+) -> Result<usize, String> {
     let (n, nz) = (mesh.nx, mesh.nz);
-    let mut sweeps = 0;
-    loop {
-        let bad = bad_elements(mesh, r);
-        let Some(&(bi, bj, bk)) = bad.first() else { return Ok(sweeps) };
-        if sweeps >= 50 || nz < 3 {
-            let folded = |k: usize| improve::count_invalid(&mesh.slice(k), n);
-            return Err(format!(
-                "{} inverted elements remain after {sweeps} z-smoothing sweeps, first \
-                 ({bi}, {bj}, {bk}) between slices {bk} and {} (folded quads: {} in slice {bk}, \
-                 {} in slice {})",
-                bad.len(),
-                bk + 1,
-                folded(bk),
-                folded(bk + 1),
-                bk + 1
-            ));
-        }
-        sweeps += 1;
-        let mut ks: Vec<usize> = bad
-            .iter()
-            .flat_map(|&(_, _, k)| k.saturating_sub(2)..=(k + 3).min(nz - 2))
-            .filter(|&k| k >= 1)
-            .collect();
-        ks.sort_unstable();
-        ks.dedup();
-        for k in ks {
-            let mut s = mesh.slice(k);
-            let before = improve::count_invalid(&s, n);
-            for j in 1..n - 1 {
-                for i in 1..n - 1 {
-                    let (a, b) = (mesh.node(i, j, k - 1), mesh.node(i, j, k + 1));
-                    let p = &mut s[j * n + i];
-                    let m = Point2::new(0.5 * (a.x + b.x), 0.5 * (a.y + b.y));
-                    *p = Point2::new(0.5 * (p.x + m.x), 0.5 * (p.y + m.y));
-                }
-            }
-            if improve::count_invalid(&s, n) <= before {
-                let z = mesh.node(0, 0, k).z;
-                for (idx, q) in s.iter().enumerate() {
-                    mesh.nodes[k * n * n + idx] = Point3::new(q.x, q.y, z);
-                }
-            }
-        }
-    }
-}
-
-/// The border's node lines in z (one per ring index) are the sampled streamlines; where a
-/// line kinks sideways by more than half a slice height the subdomain's hexahedra along it
-/// shear to inversion. Such kinks are smoothed (the node moves halfway to the mean of its z
-/// neighbours, points on the surface re-projected onto the cross-section). The first and last
-/// slice (shared with the z-neighbours) stay; a line's result depends on that line alone, so
-/// the lateral neighbours, which hold the same line, smooth it identically.
-#[allow(dead_code)] // not yet called: made the level-1 slices stage stall (under study)
-fn smooth_border_lines(ctx: &Context, b: &mut Border) -> Result<(), String> {
-    let nz = b.z.len();
-    if nz < 3 {
-        return Ok(());
-    }
-    let n = b.n;
-    let on_surface = |idx: usize| {
-        let (i, j) = border::ring_node(n, idx);
-        (i == 0 && b.surface[0])
-            || (i == n - 1 && b.surface[1])
-            || (j == 0 && b.surface[2])
-            || (j == n - 1 && b.surface[3])
+    let own = repair::own_surface_nodes(border);
+    let samples = repair::sample_points(ctx.spec.refinement.max(1));
+    let slice_free = |k: usize| {
+        (k > 0 && k + 1 < nz) || (k == 0 && place.z == 0) || (k + 1 == nz && place.z + 1 == place.r)
     };
-    let surf: Vec<bool> = (0..4 * (n - 1)).map(on_surface).collect();
-    for _ in 0..20 {
-        let mut moved = false;
-        for k in 1..nz - 1 {
-            let limit = 0.5 * (b.z[k + 1] - b.z[k - 1]) * 0.5;
-            for idx in 0..4 * (n - 1) {
-                let (a, p, e) = (b.rings[k - 1][idx], b.rings[k][idx], b.rings[k + 1][idx]);
-                let mid = Point2::new(0.5 * (a.x + e.x), 0.5 * (a.y + e.y));
-                if (mid - p).norm() <= limit {
-                    continue;
-                }
-                let mut q = Point2::new(0.5 * (p.x + mid.x), 0.5 * (p.y + mid.y));
-                if surf[idx] {
-                    q = border::project_on_polygon(&ctx.section(b.z[k])?, q).0;
-                }
-                b.rings[k][idx] = q;
-                moved = true;
-            }
-        }
-        if !moved {
-            break;
+    let movable = |i: usize, j: usize, k: usize| {
+        slice_free(k) && ((i > 0 && j > 0 && i + 1 < n && j + 1 < n) || own[j * n + i])
+    };
+    let zs = border.z.clone();
+    let allow = |i: usize, j: usize, k: usize, x: Point2| {
+        let interior = i > 0 && j > 0 && i + 1 < n && j + 1 < n;
+        interior || ctx.section(zs[k]).is_ok_and(|s| crate::geom::point_in_polygon(x, &s))
+    };
+    let params = repair::HexRepairParams::default();
+    let result = repair::untangle_hexes(mesh, &samples, &movable, &allow, &params);
+    for (k, ring) in border.rings.iter_mut().enumerate() {
+        for (b, p) in ring.iter_mut().enumerate() {
+            let (i, j) = border::ring_node(n, b);
+            let q = mesh.node(i, j, k);
+            *p = Point2::new(q.x, q.y);
         }
     }
-    Ok(())
+    result.map_err(|bad| {
+        let (bi, bj, bk) = bad[0];
+        let folded = |k: usize| improve::count_invalid(&mesh.slice(k), n);
+        format!(
+            "{} inverted elements remain after the hexahedron repair, first ({bi}, {bj}, {bk}) \
+             between slices {bk} and {} (folded quads: {} in slice {bk}, {} in slice {})",
+            bad.len(),
+            bk + 1,
+            folded(bk),
+            folded(bk + 1),
+            bk + 1
+        )
+    })
 }
 
 /// Test hook for the agreement tests: with `MYOMESH_PARALLEL_DUMP=dir`, every rank writes its
@@ -410,6 +348,18 @@ fn dump(place: Place, sub: &HexMesh, potential: Option<&Potential>) {
         let name = format!("level{}_potential.f64", place.level);
         let _ = std::fs::write(dir.join(name), f64s_to_bytes(&p.values));
     }
+}
+
+/// Test hook (see [`dump`]): the parent border this rank refines and meshes
+/// (`level{l}_rank{r}_parent.bin`, [`Border::to_bytes`]) and the options
+/// (`level{l}_rank{r}_spec.json`), so one subdomain's mesh can be rebuilt without `mpirun`.
+fn dump_parent(ctx: &Context, place: Place, parent: &Border) {
+    let Ok(dir) = std::env::var("MYOMESH_PARALLEL_DUMP") else { return };
+    let dir = std::path::Path::new(&dir);
+    let stem = format!("level{}_rank{}", place.level, place.rank);
+    let _ = std::fs::write(dir.join(format!("{stem}_parent.bin")), parent.to_bytes());
+    let spec = serde_json::json!({ "fibers": ctx.spec, "mesh": ctx.mesh });
+    let _ = std::fs::write(dir.join(format!("{stem}_spec.json")), spec.to_string());
 }
 
 /// Sine of the turn at `p` from `a` to `e` (positive: convex for a counter-clockwise ring).
@@ -491,7 +441,7 @@ fn check_global(
     nz: usize,
     mesh: &HexMesh,
 ) -> Result<(), String> {
-    let bad = bad_elements(mesh, ctx.spec.refinement.max(1));
+    let bad = repair::bad_hexes(mesh, &repair::sample_points(ctx.spec.refinement.max(1)));
     let Some(&(i, j, k)) = bad.first() else { return Ok(()) };
     let (x, y, z) = (i / (n - 1), j / (n - 1), k / (nz - 1));
     Err(format!(
@@ -691,4 +641,72 @@ pub fn send_children(
         );
     }
     Ok(own.filter(|_| receives))
+}
+
+#[cfg(test)]
+mod replay {
+    use super::*;
+    use myomesh_proto::spec::{FiberSpec, JobSpec, MeshSpec};
+
+    /// `MYOMESH_REPLAY=dir:level:rank cargo test --release -p myomesh-worker replay -- --ignored
+    /// --nocapture`: rebuilds one subdomain's mesh from a [`dump_parent`] dump.
+    #[test]
+    #[ignore]
+    fn replay_subdomain() {
+        let v = std::env::var("MYOMESH_REPLAY").expect("MYOMESH_REPLAY=dir:level:rank,rank");
+        let p: Vec<&str> = v.split(':').collect();
+        let (dir, level): (&str, usize) = (p[0], p[1].parse().unwrap());
+        let stl = std::env::var("MYOMESH_REPLAY_STL")
+            .unwrap_or("/work/shared/data/biceps_full.stl".into());
+        let js = JobSpec::new(stl);
+        let (surface, _) = crate::job::load_surface(&js, std::path::Path::new(".")).unwrap();
+        for rank in p[2].split(',').map(|r| r.parse::<usize>().unwrap()) {
+            let stem = format!("{dir}/level{level}_rank{rank}");
+            let parent =
+                Border::from_bytes(&std::fs::read(format!("{stem}_parent.bin")).unwrap()).unwrap();
+            let j: serde_json::Value = serde_json::from_str(
+                &std::fs::read_to_string(format!("{stem}_spec.json")).unwrap(),
+            )
+            .unwrap();
+            let fs: FiberSpec = serde_json::from_value(j["fibers"].clone()).unwrap();
+            let ms: MeshSpec = serde_json::from_value(j["mesh"].clone()).unwrap();
+            let ctx = Context::new(&fs, &ms, &surface);
+            let place = Place::new(level, rank);
+            let t = Instant::now();
+            let mut border = refine_border(&ctx, &parent).unwrap();
+            let _ = std::fs::write(format!("{stem}_refined.bin"), border.to_bytes());
+            let mut m = mesh_slices(&ctx, place, &mut border).unwrap();
+            let flat = |m: &HexMesh| -> Vec<f64> {
+                m.nodes.iter().flat_map(|p| [p.x, p.y, p.z]).collect()
+            };
+            let _ = std::fs::write(format!("{stem}_slices.f64"), f64s_to_bytes(&flat(&m)));
+            if std::env::var("MYOMESH_REPLAY_SECTIONS").is_ok() {
+                for (k, z) in border.z.iter().enumerate() {
+                    let sec = ctx.section(*z).unwrap();
+                    let f: Vec<f64> = sec.iter().flat_map(|p| [p.x, p.y]).collect();
+                    let _ = std::fs::write(format!("{stem}_section{k}.f64"), f64s_to_bytes(&f));
+                }
+            }
+            let folded: Vec<(usize, usize)> = (0..m.nz)
+                .map(|k| (k, improve::count_invalid(&m.slice(k), m.nx)))
+                .filter(|x| x.1 > 0)
+                .collect();
+            let nbad = repair::bad_hexes(&m, &repair::sample_points(2)).len();
+            let t1 = t.elapsed().as_secs_f64();
+            let r = untangle_in_z(&ctx, place, &mut border, &mut m);
+            let _ = std::fs::write(format!("{stem}_untangled.f64"), f64s_to_bytes(&flat(&m)));
+            let (q, _) = crate::quality::evaluate(&m);
+            eprintln!(
+                "rank {rank} ({},{},{}): mesh {t1:.2} s, z {:.2} s; folded (slice, quads) {folded:?}, \
+                 bad hexes {nbad} -> {:?}; min SJ {:.3} inverted {}",
+                place.x,
+                place.y,
+                place.z,
+                t.elapsed().as_secs_f64() - t1,
+                r,
+                q.min_scaled_jacobian,
+                q.inverted_elements
+            );
+        }
+    }
 }

@@ -75,7 +75,42 @@ pub struct UntangleInfo {
 pub fn untangle(
     points: &mut [Point2],
     n: usize,
+    slider: Option<&mut Slider>,
+    params: &UntangleParams,
+) -> UntangleInfo {
+    untangle_with(points, n, slider, None, params)
+}
+
+/// Boundary nodes that move like interior nodes (by the max-min move, not along a ring):
+/// those with `free[k]`, to positions that `allow(k, x)` accepts. The subdomain meshes of the
+/// parallel algorithm use it for the nodes on the muscle surface that no other subdomain
+/// shares (`allow`: inside the cross-section).
+pub struct FreeNodes<'a> {
+    pub free: &'a [bool],
+    pub allow: &'a dyn Fn(usize, Point2) -> bool,
+}
+
+impl std::fmt::Debug for FreeNodes<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("FreeNodes").field("free", &self.free).finish_non_exhaustive()
+    }
+}
+
+/// [`untangle`] with the boundary nodes of `free` moving freely (and no slider).
+pub fn untangle_free(
+    points: &mut [Point2],
+    n: usize,
+    free: &FreeNodes,
+    params: &UntangleParams,
+) -> UntangleInfo {
+    untangle_with(points, n, None, Some(free), params)
+}
+
+fn untangle_with(
+    points: &mut [Point2],
+    n: usize,
     mut slider: Option<&mut Slider>,
+    free: Option<&FreeNodes>,
     params: &UntangleParams,
 ) -> UntangleInfo {
     let mut info = UntangleInfo::default();
@@ -90,7 +125,9 @@ pub fn untangle(
             let (i, j) = (k % n, k / n);
             let interior = i > 0 && j > 0 && i + 1 < n && j + 1 < n;
             let ok = if interior {
-                move_interior(points, n, i, j, params)
+                move_interior(points, n, i, j, params, &|_| true)
+            } else if let Some(f) = free.filter(|f| f.free[k]) {
+                move_interior(points, n, i, j, params, &|x| (f.allow)(k, x))
             } else if let Some(s) = slider.as_deref_mut() {
                 let ok = slide(points, n, i, j, s, params);
                 info.slides += ok as usize;
@@ -220,8 +257,16 @@ fn max_min(cons: &[(Vector2, f64)], c: Point2, r: f64) -> (Point2, f64) {
     best
 }
 
-/// One max-min move of interior node (i, j); whether it was accepted.
-fn move_interior(p: &mut [Point2], n: usize, i: usize, j: usize, params: &UntangleParams) -> bool {
+/// One max-min move of node (i, j) (interior, or a free boundary node) to a position that
+/// `allow` accepts; whether it was accepted.
+fn move_interior(
+    p: &mut [Point2],
+    n: usize,
+    i: usize,
+    j: usize,
+    params: &UntangleParams,
+    allow: &dyn Fn(Point2) -> bool,
+) -> bool {
     let k = j * n + i;
     let before = patch_state(p, n, i, j);
     let h = patch_size(p, n, i, j);
@@ -245,7 +290,11 @@ fn move_interior(p: &mut [Point2], n: usize, i: usize, j: usize, params: &Untang
         let mid = 0.5 * (lo + hi);
         if f(x0 + (xs - x0) * mid) >= want { hi = mid } else { lo = mid }
     }
-    p[k] = x0 + (xs - x0) * hi;
+    let x = x0 + (xs - x0) * hi;
+    if !allow(x) {
+        return false;
+    }
+    p[k] = x;
     if better(patch_state(p, n, i, j), before, ALPHA_EPS * h * h) {
         true
     } else {
