@@ -47,7 +47,9 @@ pub fn unfold_slice(
     section: &[Point2],
     params: &UntangleParams,
 ) -> usize {
-    if improve::count_invalid(points, n) == 0 {
+    // Nearly flat quads too (the untangler's trigger): a corner sine of 1e-16 passes as valid
+    // but makes a degenerate hexahedron.
+    if improve::measure::grid_state(points, n).1 >= params.trigger_sine {
         return 0;
     }
     let allow = |_: usize, x: Point2| point_in_polygon(x, section);
@@ -64,6 +66,9 @@ pub struct HexRepairParams {
     pub max_sweeps: usize,
     /// Largest neighbourhood (Chebyshev radius in nodes) around a bad hexahedron.
     pub max_radius: usize,
+    /// Hexahedra with a smallest scaled Jacobian below this need work (sin 1°, the slice
+    /// untangler's trigger); only those ≤ 0 make the repair fail.
+    pub trigger: f64,
     /// A node's search stops once its hexahedra reach this smallest scaled Jacobian (a margin
     /// like the slice untangler's target sin 3°).
     pub target: f64,
@@ -78,6 +83,7 @@ impl Default for HexRepairParams {
         HexRepairParams {
             max_sweeps: 40,
             max_radius: 3,
+            trigger: 0.017_452_406_437_283_51,
             target: 0.052_335_956_242_943_83,
             first_step: 0.5,
             halvings: 10,
@@ -132,12 +138,17 @@ pub fn hex_min_sj(mesh: &HexMesh, i: usize, j: usize, k: usize, samples: &[[f64;
 
 /// Hexahedra (i, j, k) of `mesh` with a non-positive scaled Jacobian at one of `samples`.
 pub fn bad_hexes(mesh: &HexMesh, samples: &[[f64; 3]]) -> Vec<(usize, usize, usize)> {
+    hexes_below(mesh, samples, 0.0)
+}
+
+/// Hexahedra (i, j, k) whose scaled Jacobian at one of `samples` is not above `limit`.
+fn hexes_below(mesh: &HexMesh, samples: &[[f64; 3]], limit: f64) -> Vec<(usize, usize, usize)> {
     let [ex, ey, ez] = mesh.elements();
     let mut bad = Vec::new();
     for k in 0..ez {
         for j in 0..ey {
             for i in 0..ex {
-                if !(hex_min_sj(mesh, i, j, k, samples) > 0.0) {
+                if !(hex_min_sj(mesh, i, j, k, samples) > limit) {
                     bad.push((i, j, k));
                 }
             }
@@ -183,12 +194,13 @@ fn edge_scale(mesh: &HexMesh, i: usize, j: usize, k: usize) -> f64 {
     nb.iter().map(|q| (q - p).norm()).sum::<f64>() / nb.len().max(1) as f64
 }
 
-/// Repairs the hexahedra of `mesh` that are inverted at one of the `samples` points (shear
-/// between valid slices, or a fold): the nodes around them for which `movable(i, j, k)` holds
+/// Repairs the hexahedra of `mesh` that are inverted or nearly flat (below `params.trigger`)
+/// at one of the `samples` points (shear between valid slices, or a fold): the nodes around them for which `movable(i, j, k)` holds
 /// move in their slice (z fixed) by a compass search on the hexahedra around the node — a
 /// move is kept only if they get fewer inverted hexahedra, or as many and a larger smallest
-/// scaled Jacobian, and `allow(i, j, k, x)` accepts the new position — until none is inverted.
-/// So the mesh never gets worse. Returns the sweeps made, or the inverted hexahedra left.
+/// scaled Jacobian, and `allow(i, j, k, x)` accepts the new position — until none needs work
+/// or nothing moves. So the mesh never gets worse. Returns the sweeps made, or the inverted
+/// hexahedra left.
 pub fn untangle_hexes(
     mesh: &mut HexMesh,
     samples: &[[f64; 3]],
@@ -198,7 +210,7 @@ pub fn untangle_hexes(
 ) -> Result<usize, Vec<(usize, usize, usize)>> {
     let mut radius = 1;
     for sweep in 0..params.max_sweeps {
-        let bad = bad_hexes(mesh, samples);
+        let bad = hexes_below(mesh, samples, params.trigger);
         if bad.is_empty() {
             return Ok(sweep);
         }
