@@ -192,6 +192,12 @@ pub struct ParallelLevelReport {
     pub laplace_unknowns: usize,
     pub laplace_iterations: usize,
     pub laplace_residual: f64,
+    /// Peak resident memory (VmHWM) at the end of the level, MiB: the largest of the level's
+    /// ranks and their sum.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub peak_rss_mib_max: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub peak_rss_mib_total: Option<f64>,
 }
 
 impl FiberReport {

@@ -266,7 +266,8 @@ pub fn table(rows: &[BenchRow]) -> String {
 /// (the user's command, files written to a temporary directory), `repeat` times. One row for
 /// the whole job (wall time of the `mpirun`), then one per stage as `quality.json` reports it
 /// (surface, per level: mesh, laplace, ghost layers, trace; write, report), so the growth from
-/// ℓ to ℓ + 1 can be read per stage.
+/// ℓ to ℓ + 1 can be read per stage; the job row's note adds each level's peak resident memory
+/// (largest rank and the sum over the level's ranks, `quality.json` `levels[].peak_rss_mib_*`).
 pub fn parallel(
     surface: &Path,
     z_range: (f64, f64),
@@ -358,6 +359,22 @@ pub fn parallel(
                 inner["angle_variance"].as_f64().unwrap_or(f64::NAN),
                 q["laplace_unknowns"]
             );
+            let rss: Vec<String> = q["levels"]
+                .as_array()
+                .into_iter()
+                .flatten()
+                .filter_map(|l| {
+                    let (m, t) =
+                        (l["peak_rss_mib_max"].as_f64()?, l["peak_rss_mib_total"].as_f64()?);
+                    Some(format!("level {} {m:.0}/{t:.0}", l["level"]))
+                })
+                .collect();
+            if !rss.is_empty() {
+                note.push_str(&format!(
+                    "; peak RSS MiB (largest rank/all ranks): {}",
+                    rss.join(", ")
+                ));
+            }
         }
         let row = |name: String, mut t: Vec<f64>, note: String| {
             t.sort_by(f64::total_cmp);

@@ -219,6 +219,17 @@ pub struct LevelReport {
     pub laplace_unknowns: usize,
     pub laplace_iterations: usize,
     pub laplace_residual: f64,
+    /// Peak resident memory at the end of the level, MiB: [largest rank, sum over its ranks]
+    /// (`None` where the system does not report it).
+    pub peak_rss_mib: Option<[f64; 2]>,
+}
+
+/// This process's peak resident set (VmHWM of `/proc/self/status`), MiB.
+pub(crate) fn peak_rss_mib() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib / 1024.0)
 }
 
 /// Runs a parallel fiber job on all ranks of `comm` (exactly 8^ℓ ranks, every rank with the

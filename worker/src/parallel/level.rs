@@ -165,6 +165,12 @@ pub fn run_level(
         warnings.push(msg);
     }
     let children = if final_level { Vec::new() } else { children(&grid, &border) };
+    // Peak memory: every rank's or NaN where unknown (then the level reports none).
+    let mine = super::peak_rss_mib().unwrap_or(f64::NAN);
+    let (mut rss_max, mut rss_sum) = ([mine], [mine]);
+    comm.all_reduce(&mut rss_max, ReduceOp::Max);
+    comm.all_reduce(&mut rss_sum, ReduceOp::Sum);
+    let peak_rss_mib = rss_sum[0].is_finite().then_some([rss_max[0], rss_sum[0]]);
     Ok(LevelOutcome {
         report: LevelReport {
             level: place.level,
@@ -176,6 +182,7 @@ pub fn run_level(
             laplace_unknowns: info.unknowns,
             laplace_iterations: info.iterations,
             laplace_residual: info.residual,
+            peak_rss_mib,
         },
         warnings,
         children,
