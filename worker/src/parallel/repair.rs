@@ -354,4 +354,35 @@ mod tests {
         assert!(p.iter().all(|&q| q.y >= 0.0), "nothing leaves the section");
         assert_eq!(p[2], Point2::new(2.0, 0.0), "the shared face end stays");
     }
+
+    /// A node line that jumps sideways between two slices inverts the hexahedra around it;
+    /// the repair moves the node back, the shared end slices and the boundary stay.
+    #[test]
+    fn a_sheared_node_line_is_repaired() {
+        let (n, nz) = (3, 3);
+        let mut nodes = Vec::new();
+        for k in 0..nz {
+            for j in 0..n {
+                for i in 0..n {
+                    nodes.push(Point3::new(i as f64, j as f64, 0.5 * k as f64));
+                }
+            }
+        }
+        let mut mesh = HexMesh { nx: n, ny: n, nz, nodes };
+        let centre = mesh.index(1, 1, 1);
+        mesh.nodes[centre].x += 1.4;
+        let samples = sample_points(2);
+        assert!(!bad_hexes(&mesh, &samples).is_empty());
+        let before = mesh.clone();
+        let movable = |i: usize, j: usize, k: usize| k == 1 && i == 1 && j == 1;
+        let r = untangle_hexes(&mut mesh, &samples, &movable, &|_, _, _, _| true, &Default::default());
+        assert!(r.is_ok(), "{r:?}");
+        assert!(bad_hexes(&mesh, &samples).is_empty());
+        for (q, (a, b)) in mesh.nodes.iter().zip(&before.nodes).enumerate() {
+            if q != centre {
+                assert_eq!(a, b);
+            }
+        }
+        assert!((0..4).all(|h| hex_min_sj(&mesh, h % 2, h / 2, 0, &samples) > 0.0));
+    }
 }
