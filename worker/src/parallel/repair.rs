@@ -15,6 +15,9 @@
 //! cross-section where that opens a quad (at a straight muscle corner: its two surface
 //! neighbours step inwards).
 
+// `!(x > y)` is deliberate: unlike `x <= y` it also counts NaN (a degenerate element) as bad.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use super::border::{self, Border};
 use crate::geom::{Point2, Point3, Vector3, point_in_polygon};
 use crate::improve::{self, UntangleParams};
@@ -375,7 +378,8 @@ mod tests {
         assert!(!bad_hexes(&mesh, &samples).is_empty());
         let before = mesh.clone();
         let movable = |i: usize, j: usize, k: usize| k == 1 && i == 1 && j == 1;
-        let r = untangle_hexes(&mut mesh, &samples, &movable, &|_, _, _, _| true, &Default::default());
+        let r =
+            untangle_hexes(&mut mesh, &samples, &movable, &|_, _, _, _| true, &Default::default());
         assert!(r.is_ok(), "{r:?}");
         assert!(bad_hexes(&mesh, &samples).is_empty());
         for (q, (a, b)) in mesh.nodes.iter().zip(&before.nodes).enumerate() {
