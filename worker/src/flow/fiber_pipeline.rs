@@ -444,6 +444,39 @@ fn key_fibers(
     Ok((KeyGrid { grid, terminations }, stats))
 }
 
+/// `f(0) … f(n − 1)` on up to `std::thread::available_parallelism` threads, each taking a
+/// contiguous run of indices; the results in index order. The fiber levels are independent,
+/// so the results do not depend on the thread count.
+fn par_levels<T: Send>(n: usize, f: impl Fn(usize) -> T + Sync) -> Vec<T> {
+    let threads = std::thread::available_parallelism().map_or(1, |t| t.get()).min(n.max(1));
+    if threads <= 1 {
+        return (0..n).map(f).collect();
+    }
+    let chunk = n.div_ceil(threads);
+    let f = &f;
+    std::thread::scope(|s| {
+        let handles: Vec<_> = (0..threads)
+            .map(|t| {
+                s.spawn(move || (t * chunk..((t + 1) * chunk).min(n)).map(f).collect::<Vec<T>>())
+            })
+            .collect();
+        let mut out = Vec::with_capacity(n);
+        for h in handles {
+            out.extend(h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)));
+        }
+        out
+    })
+}
+
+/// Writes plane points `level` (index j·nx + i) back into level k of `grid` (z unchanged).
+fn set_level(grid: &mut FiberGrid, k: usize, level: &[Point2]) {
+    let np = grid.n_points;
+    for (f, q) in level.iter().enumerate() {
+        grid.points[f * np + k].x = q.x;
+        grid.points[f * np + k].y = q.y;
+    }
+}
+
 /// The surface's cross-section at every fiber level.
 fn cross_sections(
     surface: &Surface,
@@ -453,36 +486,41 @@ fn cross_sections(
     let zindex = rings::ZIndex::new(surface);
     let f = grid.valid.iter().position(|&v| v).unwrap_or(0);
     let fiber = &grid.points[f * grid.n_points..(f + 1) * grid.n_points];
-    fiber
-        .iter()
-        .enumerate()
-        .map(|(k, p)| {
-            rings::slice_at(surface, &zindex, k, p.z, &rings::RingParams { multiple_loops: loops })
-                .map(|r| r.ring.points)
-                .map_err(|e| FiberError::Mesh(MeshError::from(e)))
-        })
-        .collect()
+    par_levels(fiber.len(), |k| {
+        let params = rings::RingParams { multiple_loops: loops };
+        rings::slice_at(surface, &zindex, k, fiber[k].z, &params)
+            .map(|r| r.ring.points)
+            .map_err(|e| FiberError::Mesh(MeshError::from(e)))
+    })
+    .into_iter()
+    .collect()
 }
 
 /// Moves interior fiber points that lie outside the level's cross-section onto it; returns
 /// how many moved.
 fn contain(sections: &[Vec<Point2>], grid: &mut FiberGrid) -> usize {
-    let (nx, ny, np) = (grid.nx, grid.ny, grid.n_points);
-    let mut moved = 0;
-    for j in 1..ny.saturating_sub(1) {
-        for i in 1..nx.saturating_sub(1) {
-            let f = (j * nx + i) * np;
-            for (k, ring) in sections.iter().enumerate() {
-                let p = grid.points[f + k];
-                let q = Point2::new(p.x, p.y);
+    let (nx, ny) = (grid.nx, grid.ny);
+    let levels = par_levels(sections.len().min(grid.n_points), |k| {
+        let ring = &sections[k];
+        let mut level = grid.level(k);
+        let mut moved = 0;
+        for j in 1..ny.saturating_sub(1) {
+            for i in 1..nx.saturating_sub(1) {
+                let q = level[j * nx + i];
                 if !point_in_polygon(q, ring) {
-                    let r = nearest_on_ring(ring, q);
-                    grid.points[f + k].x = r.x;
-                    grid.points[f + k].y = r.y;
+                    level[j * nx + i] = nearest_on_ring(ring, q);
                     moved += 1;
                 }
             }
         }
+        (level, moved)
+    });
+    let mut moved = 0;
+    for (k, (level, m)) in levels.iter().enumerate() {
+        if *m > 0 {
+            set_level(grid, k, level);
+        }
+        moved += m;
     }
     moved
 }
@@ -497,14 +535,16 @@ fn surface_fibers(sections: &[Vec<Point2>], grid: &mut FiberGrid) {
         .flat_map(|j| (0..nx).map(move |i| (i, j)))
         .filter(|&(i, j)| i == 0 || j == 0 || i == nx - 1 || j == ny - 1)
         .collect();
-    let mut out: Vec<Vec<Point3>> = vec![Vec::with_capacity(np); boundary.len()];
-    for (k, ring) in sections.iter().enumerate().take(np) {
+    // Level by level in parallel: lv[q] is boundary fiber q's point at level k.
+    let levels = par_levels(sections.len().min(np), |k| {
+        let ring = &sections[k];
+        let mut lv: Vec<Point3> = Vec::with_capacity(boundary.len());
         let z = grid.fiber(1, 1)[k].z;
         let level = grid.level(k);
         // The grid's orientation in the plane (the quad checks below are for its sense).
         let sense = fibers::fold::orientation(&level, nx, ny);
         let at = |i: usize, j: usize| level[j * nx + i];
-        for (q, &(i, j)) in boundary.iter().enumerate() {
+        for &(i, j) in &boundary {
             // The interior neighbour one step in, and the next one further in.
             let step = |c: usize, n: usize| {
                 if c == 0 {
@@ -526,7 +566,7 @@ fn surface_fibers(sections: &[Vec<Point2>], grid: &mut FiberGrid) {
                 p1 - (at(i, j) - p1)
             };
             let hit = ray_exit(ring, p1, p1 - p2).unwrap_or_else(|| nearest_on_ring(ring, p1));
-            out[q].push(Point3::new(hit.x, hit.y, z));
+            lv.push(Point3::new(hit.x, hit.y, z));
         }
         // Side fibers: equidistant in arc length along the cross-section between the corner
         // fibers' points (as the original samples ring sections between corner streamlines,
@@ -538,7 +578,7 @@ fn surface_fibers(sections: &[Vec<Point2>], grid: &mut FiberGrid) {
         let idx =
             |c: (usize, usize)| boundary.iter().position(|&b| b == c).expect("boundary fiber");
         let mut corner_pts: Vec<Point2> =
-            corners.iter().map(|&c| Point2::new(out[idx(c)][k].x, out[idx(c)][k].y)).collect();
+            corners.iter().map(|&c| Point2::new(lv[idx(c)].x, lv[idx(c)].y)).collect();
         let mut sides = place_sides(ring, &cum, &corner_pts, nx, ny);
         for (c, &(ci, cj)) in corners.iter().enumerate() {
             let (ai, bj) = (if ci == 0 { 1 } else { ci - 1 }, if cj == 0 { 1 } else { cj - 1 });
@@ -572,14 +612,16 @@ fn surface_fibers(sections: &[Vec<Point2>], grid: &mut FiberGrid) {
         }
         sides = place_sides(ring, &cum, &corner_pts, nx, ny);
         for (c, &corner) in corners.iter().enumerate() {
-            out[idx(corner)][k] = Point3::new(corner_pts[c].x, corner_pts[c].y, z);
+            lv[idx(corner)] = Point3::new(corner_pts[c].x, corner_pts[c].y, z);
         }
         for (i, j, p) in sides {
-            out[idx((i, j))][k] = Point3::new(p.x, p.y, z);
+            lv[idx((i, j))] = Point3::new(p.x, p.y, z);
         }
-    }
+        lv
+    });
     for (q, &(i, j)) in boundary.iter().enumerate() {
-        grid.set(i, j, &out[q]);
+        let fiber: Vec<Point3> = levels.iter().map(|lv| lv[q]).collect();
+        grid.set(i, j, &fiber);
     }
 }
 
@@ -910,16 +952,17 @@ fn respace_line(level: &mut [Point2], nodes: &[usize]) {
 fn untangle(sections: &[Vec<Point2>], grid: &mut FiberGrid) -> usize {
     let (nx, ny, np) = (grid.nx, grid.ny, grid.n_points);
     let params = fibers::fold::FoldParams::default();
-    let mut moved = 0;
-    for (k, ring) in sections.iter().enumerate().take(np) {
+    let levels = par_levels(sections.len().min(np), |k| {
         let mut level = grid.level(k);
-        let r = fibers::fold::Ring::new(ring);
+        let r = fibers::fold::Ring::new(&sections[k]);
         let info = fibers::fold::untangle_level(&mut level, nx, ny, Some(&r), &params);
-        moved += info.moved;
-        for (f, p) in level.iter().enumerate() {
-            grid.points[f * np + k].x = p.x;
-            grid.points[f * np + k].y = p.y;
-        }
+        (level, info.moved)
+    });
+    let mut moved = 0;
+    // Written back whatever moved: moves below the count's threshold are kept too.
+    for (k, (level, m)) in levels.iter().enumerate() {
+        set_level(grid, k, level);
+        moved += m;
     }
     moved
 }

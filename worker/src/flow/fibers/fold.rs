@@ -90,7 +90,20 @@ pub fn check_level(
     nx: usize,
     ny: usize,
     p: &FoldParams,
+    angles: Option<&mut Vec<f64>>,
+) -> SectionQuality {
+    check(s, nx, ny, p, angles, true)
+}
+
+/// [`check_level`]; without `with_angles` no arccos is taken (the counts only, for the
+/// untangler's final check: `min_corner_angle_deg` stays 180).
+fn check(
+    s: &[Point2],
+    nx: usize,
+    ny: usize,
+    p: &FoldParams,
     mut angles: Option<&mut Vec<f64>>,
+    with_angles: bool,
 ) -> SectionQuality {
     let mut out = SectionQuality::default();
     for j in 0..ny.saturating_sub(1) {
@@ -109,11 +122,13 @@ pub fn check_level(
                 if c0.abs() >= 1.0 - p.collinear_cos {
                     degenerate = true;
                 }
-                let ang = c0.clamp(-1.0, 1.0).acos();
-                if let Some(v) = angles.as_deref_mut() {
-                    v.push(ang);
+                if with_angles {
+                    let ang = c0.clamp(-1.0, 1.0).acos();
+                    if let Some(v) = angles.as_deref_mut() {
+                        v.push(ang);
+                    }
+                    out.min_corner_angle_deg = out.min_corner_angle_deg.min(ang.to_degrees());
                 }
-                out.min_corner_angle_deg = out.min_corner_angle_deg.min(ang.to_degrees());
                 let t = a.x * b.y - a.y * b.x;
                 neg |= t < 0.0;
                 pos |= t > 0.0;
@@ -226,7 +241,9 @@ pub fn untangle_level(
     p: &FoldParams,
 ) -> UntangleInfo {
     let mut info = UntangleInfo::default();
-    if nx < 3 || ny < 3 {
+    // A valid level (no quad the loop below would act on, hence none folded or degenerate)
+    // is returned unchanged without the work: most levels of a fiber grid are.
+    if nx < 3 || ny < 3 || invalid_quads(s, nx, ny, p).is_empty() {
         return info;
     }
     let before = s.to_vec();
@@ -274,7 +291,7 @@ pub fn untangle_level(
     greedy_untangle(s, nx, ny, p);
     let scale = mean_edge(&before, nx, ny).max(f64::MIN_POSITIVE);
     info.moved = s.iter().zip(&before).filter(|(a, b)| (*a - *b).norm() > 1e-9 * scale).count();
-    let q = check_level(s, nx, ny, p, None);
+    let q = check(s, nx, ny, p, None, false);
     info.remaining = q.folded_quads.max(q.degenerate_quads);
     info
 }
@@ -398,7 +415,8 @@ fn invalid_quads_in(
     p: &FoldParams,
     quads: &[(usize, usize)],
 ) -> Vec<(usize, usize)> {
-    invalid_quads(s, nx, ny, p).into_iter().filter(|q| quads.contains(q)).collect()
+    let sign = orientation(s, nx, ny);
+    quads.iter().copied().filter(|&(i, j)| quad_invalid(s, nx, ny, p, sign, i, j)).collect()
 }
 
 /// Node-wise optimisation where re-embedding cannot help (next to a concave stretch of the
@@ -464,25 +482,38 @@ fn invalid_quads(s: &[Point2], nx: usize, ny: usize, p: &FoldParams) -> Vec<(usi
     let mut out = Vec::new();
     for j in 0..ny - 1 {
         for i in 0..nx - 1 {
-            let q = quad(s, nx, i, j);
-            let ids = [(i, j), (i + 1, j), (i + 1, j + 1), (i, j + 1)];
-            let bad = (0..4).any(|c| {
-                let (a, b) = (q[(c + 3) % 4] - q[c], q[(c + 1) % 4] - q[c]);
-                let l = a.norm() * b.norm();
-                // The angle at a grid corner is the ring's (its two edges run along the
-                // ring) and no move of other nodes changes it: only its validity counts.
-                let (ci, cj) = ids[c];
-                let grid_corner = (ci == 0 || ci == nx - 1) && (cj == 0 || cj == ny - 1);
-                l == 0.0
-                    || (a.dot(&b) / l).abs() >= 1.0 - p.collinear_cos
-                    || sign * cross2(b, a) / l < if grid_corner { 0.0 } else { p.min_sine }
-            });
-            if bad {
+            if quad_invalid(s, nx, ny, p, sign, i, j) {
                 out.push((i, j));
             }
         }
     }
     out
+}
+
+/// Whether quad (i, j) is folded, degenerate, or has a corner below `min_sine`, for a grid
+/// of orientation `sign`.
+fn quad_invalid(
+    s: &[Point2],
+    nx: usize,
+    ny: usize,
+    p: &FoldParams,
+    sign: f64,
+    i: usize,
+    j: usize,
+) -> bool {
+    let q = quad(s, nx, i, j);
+    let ids = [(i, j), (i + 1, j), (i + 1, j + 1), (i, j + 1)];
+    (0..4).any(|c| {
+        let (a, b) = (q[(c + 3) % 4] - q[c], q[(c + 1) % 4] - q[c]);
+        let l = a.norm() * b.norm();
+        // The angle at a grid corner is the ring's (its two edges run along the
+        // ring) and no move of other nodes changes it: only its validity counts.
+        let (ci, cj) = ids[c];
+        let grid_corner = (ci == 0 || ci == nx - 1) && (cj == 0 || cj == ny - 1);
+        l == 0.0
+            || (a.dot(&b) / l).abs() >= 1.0 - p.collinear_cos
+            || sign * cross2(b, a) / l < if grid_corner { 0.0 } else { p.min_sine }
+    })
 }
 
 /// Over-relaxation factor of the region relaxation: successive over-relaxation converges to

@@ -210,7 +210,7 @@ impl<'m> Geometry<'m> {
             Fit::Tolerated => tolerated = Some(found(cell, xi)),
             Fit::Outside => {}
         }
-        for off in self.neighbour_order(cell, xi, np.xi_snap).iter().flatten() {
+        let mut try_neighbour = |off: [i64; 3], tolerated: &mut Option<Located>| {
             let nb = [0, 1, 2].map(|a| (cell[a] as i64 + off[a]) as usize);
             let g = [0, 1, 2].map(|a| (xi[a] - off[a] as f64).clamp(0.0, 1.0));
             let (nxi, nconv) = self.newton(nb, p, g, np);
@@ -219,8 +219,26 @@ impl<'m> Geometry<'m> {
                     stats.neighbour_hits += 1;
                     return Some(found(nb, nxi));
                 }
-                Fit::Tolerated if tolerated.is_none() => tolerated = Some(found(nb, nxi)),
+                Fit::Tolerated if tolerated.is_none() => *tolerated = Some(found(nb, nxi)),
                 _ => {}
+            }
+            None
+        };
+        // The neighbour the overshoot points to comes first in `neighbour_order`; it is
+        // tried before the order is sorted, which it usually makes unnecessary.
+        let toward = overshoot(xi, np.xi_snap);
+        let first = (toward != [0; 3] && self.neighbour_exists(cell, toward)).then_some(toward);
+        if let Some(off) = first {
+            if let Some(hit) = try_neighbour(off, &mut tolerated) {
+                return Some(hit);
+            }
+        }
+        for off in self.neighbour_order(cell, xi, np.xi_snap).iter().flatten() {
+            if Some(*off) == first {
+                continue;
+            }
+            if let Some(hit) = try_neighbour(*off, &mut tolerated) {
+                return Some(hit);
             }
         }
         if tolerated.is_some() {
@@ -284,16 +302,15 @@ impl<'m> Geometry<'m> {
     /// The existing neighbours of `cell` as offsets, best first: the neighbour the ξ
     /// overshoot points to (each component −1 if ξ < 0, +1 if ξ > 1), then the others by
     /// decreasing cosine between the offset and ξ − (½,½,½), ties in fixed (k, j, i) order.
+    fn neighbour_exists(&self, cell: [usize; 3], off: [i64; 3]) -> bool {
+        (0..3).all(|a| {
+            let c = cell[a] as i64 + off[a];
+            c >= 0 && (c as usize) < self.dims[a]
+        })
+    }
+
     fn neighbour_order(&self, cell: [usize; 3], xi: [f64; 3], snap: f64) -> [Option<[i64; 3]>; 26] {
-        let toward = xi.map(|v| {
-            if v < -snap {
-                -1
-            } else if v > 1.0 + snap {
-                1
-            } else {
-                0
-            }
-        });
+        let toward = overshoot(xi, snap);
         let v = Vector3::new(xi[0] - 0.5, xi[1] - 0.5, xi[2] - 0.5);
         let mut cands: [(i32, f64, Option<[i64; 3]>); 26] = [(0, 0.0, None); 26];
         let mut n = 0;
@@ -345,6 +362,20 @@ impl<'m> Geometry<'m> {
         }
         tolerated
     }
+}
+
+/// The neighbour offset the ξ overshoot points to: per component −1 if ξ < −snap, +1 if
+/// ξ > 1 + snap, else 0.
+fn overshoot(xi: [f64; 3], snap: f64) -> [i64; 3] {
+    xi.map(|v| {
+        if v < -snap {
+            -1
+        } else if v > 1.0 + snap {
+            1
+        } else {
+            0
+        }
+    })
 }
 
 /// [`Geometry::newton`] on a trilinear cell through the [`Trilinear`] kernel (corners
