@@ -42,14 +42,14 @@ const SYNC_TAG: i32 = 1 << 17;
 
 impl MpiComm {
     /// Waits until a message from `from` with tag `t` is there, sleeping between probes
-    /// (50 µs doubling to 2 ms) instead of spinning: with more ranks than cores (8 or 64 ranks
+    /// (50 µs doubling to 1 ms) instead of spinning: with more ranks than cores (8 or 64 ranks
     /// on 2 cores) Open MPI's busy-waiting ranks would take the CPU from the ones working.
     fn wait_for(&self, from: usize, t: i32) {
         let p = self.comm.process_at_rank(from as i32);
         let mut pause = std::time::Duration::from_micros(50);
         while p.immediate_probe_with_tag(t).is_none() {
             std::thread::sleep(pause);
-            pause = (pause * 2).min(std::time::Duration::from_millis(2));
+            pause = (pause * 2).min(std::time::Duration::from_millis(1));
         }
     }
 
@@ -171,8 +171,17 @@ impl Comm for MpiComm {
                     self.comm.process_at_rank(r as i32).receive_vec_with_tag::<u8>(tag(t)).0
                 })
                 .collect();
-            for r in requests {
-                r.wait();
+            // Asleep as in `wait_for`: MPI_Wait would spin until the receivers took the data.
+            for mut r in requests {
+                let mut pause = std::time::Duration::from_micros(20);
+                loop {
+                    match r.test() {
+                        Ok(_) => break,
+                        Err(again) => r = again,
+                    }
+                    std::thread::sleep(pause);
+                    pause = (pause * 2).min(std::time::Duration::from_millis(1));
+                }
             }
             received
         })

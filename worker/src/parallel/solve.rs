@@ -236,7 +236,9 @@ impl Halo {
 struct Coarse {
     stride: [usize; 3],
     dims: [usize; 3],
-    vcycle: BlockVCycle,
+    /// On rank 0 only, which solves the coarse problem for all ranks (`None` elsewhere, and
+    /// on rank 0 if the coarse operator could not be built: the correction is then zero).
+    vcycle: Option<BlockVCycle>,
     fixed: Vec<bool>,
 }
 
@@ -312,11 +314,11 @@ pub fn setup(
             .collect(),
     };
     let load = interface.scatter_add(comm, &partial);
-    let coarse = coarse_mesh.and_then(|(m, stride)| {
+    let coarse = coarse_mesh.map(|(m, stride)| {
         let fixed = coarse_fixed(boundary);
-        let vcycle = BlockVCycle::new(&m, fixed, lp).ok()?;
+        let vcycle = if me == 0 { BlockVCycle::new(&m, fixed, lp).ok() } else { None };
         let dims = [m.nx, m.ny, m.nz];
-        Some(Coarse { stride, dims, vcycle, fixed: fixed.mask(dims) })
+        Coarse { stride, dims, vcycle, fixed: fixed.mask(dims) }
     });
     // From here on, failures are local.
     if boundary == Boundary::Neumann && !(areas[0] > 0.0 && areas[1] > 0.0) {
@@ -463,6 +465,83 @@ fn coarse_grid(
     Some((HexMesh { nx: cd[0], ny: cd[1], nz: cd[2], nodes }, stride))
 }
 
+/// α and β of a Chronopoulos–Gear CG iteration from γ = (r, u), δ = (A·u, u) and the
+/// previous iteration's (γ, α): β = γ/γ₋, α = γ/(δ − β·γ/α₋); the first iteration (no
+/// previous one) has β = 0, α = γ/δ.
+fn cg_step(gamma: f64, delta: f64, prev: Option<(f64, f64)>) -> (f64, f64) {
+    match prev {
+        None => (gamma / delta, 0.0),
+        Some((g, a)) => {
+            let beta = gamma / g;
+            (gamma / (delta - beta * gamma / a), beta)
+        }
+    }
+}
+
+/// Tag of the solver's reductions.
+const REDUCE_TAG: u16 = tags::SOLVE + 1000;
+
+/// Sums `partial` over all ranks on rank 0, in rank order (so the sums do not depend on
+/// message timing), and returns `reply(sums)`, computed on rank 0, on every rank. Two
+/// point-to-point messages per rank, each awaited asleep ([`Comm::exchange`]): on more ranks
+/// than cores this costs less than a barrier followed by `MPI_Allreduce`, whose busy-waiting
+/// ranks take the cores from the ones still working.
+fn reduce_on_root(
+    comm: &dyn Comm,
+    partial: Vec<f64>,
+    clock: &Clock,
+    reply: impl FnOnce(Vec<f64>) -> Vec<f64>,
+) -> Vec<f64> {
+    let (me, n) = (comm.rank(), comm.size());
+    if n == 1 {
+        return reply(partial);
+    }
+    let t = Instant::now();
+    if me == 0 {
+        let from: Vec<usize> = (1..n).collect();
+        let got = comm.exchange(REDUCE_TAG, &[], &from);
+        let mut sums = partial;
+        for bytes in &got {
+            for (s, v) in sums.iter_mut().zip(bytes_to_f64s(bytes)) {
+                *s += v;
+            }
+        }
+        clock.add(Clock::REDUCE, t);
+        let out = reply(sums);
+        let t = Instant::now();
+        let bytes = f64s_to_bytes(&out);
+        let outgoing: Vec<(usize, Vec<u8>)> = from.iter().map(|&q| (q, bytes.clone())).collect();
+        comm.exchange(REDUCE_TAG, &outgoing, &[]);
+        clock.add(Clock::REDUCE, t);
+        out
+    } else {
+        let got = comm.exchange(REDUCE_TAG, &[(0, f64s_to_bytes(&partial))], &[0]);
+        clock.add(Clock::REDUCE, t);
+        bytes_to_f64s(&got[0])
+    }
+}
+
+/// Where one rank's solve spends its time (`MYOMESH_SOLVE_LOG=1` prints it per rank).
+#[derive(Debug, Default)]
+struct Clock([std::cell::Cell<f64>; 5]);
+
+impl Clock {
+    const LOCAL: usize = 0;
+    const COARSE: usize = 1;
+    const PRODUCT: usize = 2;
+    const EXCHANGE: usize = 3;
+    const REDUCE: usize = 4;
+
+    fn add(&self, what: usize, since: Instant) {
+        let c = &self.0[what];
+        c.set(c.get() + since.elapsed().as_secs_f64());
+    }
+
+    fn get(&self, what: usize) -> f64 {
+        self.0[what].get()
+    }
+}
+
 /// 1D trilinear weights of fine index f on a coarse grid of stride c: [(coarse, weight); 2].
 #[inline]
 fn weights(f: usize, c: usize, last: usize) -> [(usize, f64); 2] {
@@ -472,33 +551,41 @@ fn weights(f: usize, c: usize, last: usize) -> [(usize, f64); 2] {
 }
 
 impl LevelSolver {
-    /// Global products: Σ over owned nodes of Πⱼ vⱼ for each tuple, reduced over all ranks.
-    fn dots(&self, comm: &dyn Comm, pairs: &[(&[f64], &[f64])]) -> Vec<f64> {
-        let mut s: Vec<f64> = pairs
-            .iter()
-            .map(|(a, b)| {
-                a.iter()
-                    .zip(*b)
-                    .zip(&self.owned)
-                    .filter(|(_, o)| **o)
-                    .map(|((x, y), _)| x * y)
-                    .sum()
-            })
-            .collect();
-        comm.all_reduce(&mut s, ReduceOp::Sum);
-        s
+    /// Σ over owned nodes of a·b, this rank's part.
+    fn local_dot(&self, a: &[f64], b: &[f64]) -> f64 {
+        a.iter().zip(b).zip(&self.owned).filter(|(_, o)| **o).map(|((x, y), _)| x * y).sum()
     }
 
     /// y = A·x (no boundary conditions), consistent.
-    fn product(&self, comm: &dyn Comm, x: &[f64]) -> Vec<f64> {
+    fn product(&self, comm: &dyn Comm, x: &[f64], clock: &Clock) -> Vec<f64> {
+        let t = Instant::now();
         let mut y = vec![0.0; x.len()];
         self.op.apply(x, &mut y);
-        self.interface.scatter_add(comm, &y)
+        clock.add(Clock::PRODUCT, t);
+        let t = Instant::now();
+        let y = self.interface.scatter_add(comm, &y);
+        clock.add(Clock::EXCHANGE, t);
+        y
     }
 
-    /// z = M⁻¹·r, the two-level additive Schwarz preconditioner.
-    fn precondition(&self, comm: &dyn Comm, r: &[f64]) -> Vec<f64> {
+    /// y = A·x with the rows of the essential nodes zeroed.
+    fn masked_product(&self, comm: &dyn Comm, x: &[f64], clock: &Clock) -> Vec<f64> {
+        let mut y = self.product(comm, x, clock);
+        for (v, &f) in y.iter_mut().zip(&self.fixed) {
+            if f {
+                *v = 0.0;
+            }
+        }
+        y
+    }
+
+    /// z = M⁻¹·r, the two-level additive Schwarz preconditioner, given the coarse part's
+    /// solution `xc` = V₀·Pᵀ·r (empty without a coarse grid).
+    fn precondition(&self, comm: &dyn Comm, r: &[f64], xc: &[f64], clock: &Clock) -> Vec<f64> {
+        let t = Instant::now();
         let mut re = self.overlap.gather(comm, r, 1);
+        clock.add(Clock::EXCHANGE, t);
+        let t = Instant::now();
         for (v, w) in re.iter_mut().zip(&self.local_weight) {
             *v *= w;
         }
@@ -507,9 +594,12 @@ impl LevelSolver {
         for (v, w) in ze.iter_mut().zip(&self.local_weight) {
             *v *= w;
         }
+        clock.add(Clock::LOCAL, t);
+        let t = Instant::now();
         let mut z = self.overlap.scatter_add(comm, &ze);
+        clock.add(Clock::EXCHANGE, t);
         if let Some(c) = &self.coarse {
-            self.coarse_correction(comm, c, r, &mut z);
+            self.prolong_add(c, xc, &mut z);
         }
         for (v, &f) in z.iter_mut().zip(&self.fixed) {
             if f {
@@ -519,38 +609,44 @@ impl LevelSolver {
         z
     }
 
-    /// z += P·V₀·Pᵀ·r.
-    fn coarse_correction(&self, comm: &dyn Comm, c: &Coarse, r: &[f64], z: &mut [f64]) {
+    /// Trilinear weights of own node `idx` on the coarse grid, per direction.
+    fn coarse_weights(c: &Coarse, idx: [usize; 3]) -> [[(usize, f64); 2]; 3] {
+        std::array::from_fn(|d| weights(idx[d], c.stride[d], c.dims[d] - 1))
+    }
+
+    /// This rank's part of Pᵀ·v for each v of `vs`, concatenated (owned nodes only; the sum
+    /// over the ranks is Pᵀ·v). Empty without a coarse grid.
+    fn restrict(&self, vs: &[&[f64]]) -> Vec<f64> {
+        let Some(c) = &self.coarse else { return Vec::new() };
         let own = &self.overlap.own;
         let [cx, cy, cz] = c.dims;
-        let mut rc = vec![0.0; cx * cy * cz];
-        let w = |idx: [usize; 3]| {
-            let f = |d: usize| weights(idx[d], c.stride[d], c.dims[d] - 1);
-            [f(0), f(1), f(2)]
-        };
+        let nc = cx * cy * cz;
+        let mut vc = vec![0.0; nc * vs.len()];
         for_nodes(own, own, |l, idx| {
-            if !self.owned[l] || r[l] == 0.0 {
+            if !self.owned[l] || vs.iter().all(|v| v[l] == 0.0) {
                 return;
             }
-            let [wi, wj, wk] = w(idx);
+            let [wi, wj, wk] = Self::coarse_weights(c, idx);
             for (kc, a) in wk {
                 for (jc, b) in wj {
                     for (ic, d) in wi {
-                        rc[(kc * cy + jc) * cx + ic] += a * b * d * r[l];
+                        let (q, ab) = ((kc * cy + jc) * cx + ic, a * b * d);
+                        for (m, v) in vs.iter().enumerate() {
+                            vc[m * nc + q] += ab * v[l];
+                        }
                     }
                 }
             }
         });
-        comm.all_reduce(&mut rc, ReduceOp::Sum);
-        for (v, &f) in rc.iter_mut().zip(&c.fixed) {
-            if f {
-                *v = 0.0;
-            }
-        }
-        let mut xc = vec![0.0; rc.len()];
-        c.vcycle.apply(&rc, &mut xc);
+        vc
+    }
+
+    /// z += P·xc.
+    fn prolong_add(&self, c: &Coarse, xc: &[f64], z: &mut [f64]) {
+        let own = &self.overlap.own;
+        let [cx, cy, _] = c.dims;
         for_nodes(own, own, |l, idx| {
-            let [wi, wj, wk] = w(idx);
+            let [wi, wj, wk] = Self::coarse_weights(c, idx);
             let mut s = 0.0;
             for (kc, a) in wk {
                 for (jc, b) in wj {
@@ -563,30 +659,90 @@ impl LevelSolver {
         });
     }
 
-    /// Runs PCG from the warm start; returns the own block's nodal potential (consistent) and
-    /// the solve's report. Collective; every rank returns the same `Ok`/`Err`.
+    /// xc = V₀·rc on rank 0 (fixed coarse nodes zeroed first); zeros without a coarse
+    /// V-cycle.
+    fn coarse_solve(&self, mut rc: Vec<f64>, clock: &Clock) -> Vec<f64> {
+        let Some(c) = &self.coarse else { return Vec::new() };
+        let mut xc = vec![0.0; rc.len()];
+        if let Some(v) = &c.vcycle {
+            let t = Instant::now();
+            for (x, &f) in rc.iter_mut().zip(&c.fixed) {
+                if f {
+                    *x = 0.0;
+                }
+            }
+            v.apply(&rc, &mut xc);
+            clock.add(Clock::COARSE, t);
+        }
+        xc
+    }
+
+    /// Runs preconditioned CG from the warm start in the Chronopoulos–Gear form (one global
+    /// reduction per iteration instead of PCG's two, the same iterates in exact arithmetic:
+    /// A. T. Chronopoulos and C. W. Gear, "s-step iterative methods for symmetric linear
+    /// systems", J. Comput. Appl. Math. 25, 1989; Ghysels & Vanroose 2014, Alg. 2). With
+    /// u = M⁻¹r and w = A·u, one reduction gives γ = (r, u), δ = (w, u) and ‖r‖²; then
+    /// β = γ/γ₋, α = γ/(δ − β·γ/α₋), p ← u + β·p, s ← w + β·s, x ← x + α·p, r ← r − α·s.
+    /// The coarse residual Pᵀr of the next iteration, Pᵀr − α·(Pᵀw + β·Pᵀs), rides on the
+    /// same reduction: rank 0, which sums the ranks' parts in rank order, computes α and β as
+    /// every rank does, solves the coarse problem and sends its solution back with the sums
+    /// (so the coarse V-cycle runs once, not on every rank). Returns the own block's nodal
+    /// potential (consistent) and the solve's report. Collective; every rank returns the
+    /// same `Ok`/`Err`.
     pub fn solve(&self, comm: &dyn Comm) -> Result<(Vec<f64>, LaplaceInfo), String> {
         let start = Instant::now();
+        let clock = Clock::default();
         let cg = &self.params.laplace.solver;
         let n = self.mesh.nodes.len();
         let mut x = self.x0.clone();
         // ‖b‖ of the serial solver's reduced system: load − A·g on free rows, g on fixed ones.
         let g: Vec<f64> = (0..n).map(|i| if self.fixed[i] { x[i] } else { 0.0 }).collect();
-        let ag = self.product(comm, &g);
+        let ag = self.product(comm, &g, &clock);
         let b: Vec<f64> =
             (0..n).map(|i| if self.fixed[i] { g[i] } else { self.load[i] - ag[i] }).collect();
-        let ax = self.product(comm, &x);
+        let ax = self.product(comm, &x, &clock);
         let mut r: Vec<f64> =
             (0..n).map(|i| if self.fixed[i] { 0.0 } else { self.load[i] - ax[i] }).collect();
-        let mut z = self.precondition(comm, &r);
-        let d = self.dots(comm, &[(&b, &b), (&r, &r), (&r, &z)]);
-        let b_norm = d[0].sqrt();
+        let nc = self.coarse.as_ref().map_or(0, |c| c.fixed.len());
+
+        // ‖b‖ and the first coarse solve.
+        let mut part = vec![self.local_dot(&b, &b)];
+        part.extend(self.restrict(&[&r]));
+        let got = reduce_on_root(comm, part, &clock, |sums| {
+            let mut out = vec![sums[0]];
+            out.extend(self.coarse_solve(sums[1..].to_vec(), &clock));
+            out
+        });
+        let b_norm = got[0].sqrt();
         let scale = if b_norm > 0.0 { b_norm } else { 1.0 };
         let target = (cg.rel_tol * b_norm).max(cg.abs_tol);
-        let (mut r_norm, mut rz) = (d[1].sqrt(), d[2]);
-        let mut p = z.clone();
+        let mut u = self.precondition(comm, &r, &got[1..], &clock);
+        let mut w = self.masked_product(comm, &u, &clock);
+        let (mut p, mut s) = (vec![0.0; n], vec![0.0; n]);
+        // (γ, α) of the previous iteration; None before the first.
+        let mut prev: Option<(f64, f64)> = None;
         let mut iterations = 0;
-        while r_norm > target {
+        let r_norm = loop {
+            // [‖r‖², γ, δ, Pᵀr, Pᵀw, Pᵀs] → rank 0 → [‖r‖², γ, δ, V₀·Pᵀr_next].
+            let mut part =
+                vec![self.local_dot(&r, &r), self.local_dot(&r, &u), self.local_dot(&w, &u)];
+            part.extend(self.restrict(&[&r, &w, &s]));
+            let got = reduce_on_root(comm, part, &clock, |sums| {
+                let mut out = sums[..3].to_vec();
+                if nc > 0 {
+                    let (alpha, beta) = cg_step(sums[1], sums[2], prev);
+                    let (rc, rest) = sums[3..].split_at(nc);
+                    let (wc, sc) = rest.split_at(nc);
+                    let next: Vec<f64> =
+                        (0..nc).map(|q| rc[q] - alpha * (wc[q] + beta * sc[q])).collect();
+                    out.extend(self.coarse_solve(next, &clock));
+                }
+                out
+            });
+            let (r_norm, gamma, delta) = (got[0].sqrt(), got[1], got[2]);
+            if r_norm <= target {
+                break r_norm;
+            }
             if iterations == cg.max_iterations {
                 return Err(format!(
                     "the Laplace solve did not converge: relative residual {:e} after {} \
@@ -596,34 +752,26 @@ impl LevelSolver {
                 ));
             }
             iterations += 1;
-            let mut q = self.product(comm, &p);
-            for (v, &f) in q.iter_mut().zip(&self.fixed) {
-                if f {
-                    *v = 0.0;
-                }
+            let (alpha, beta) = cg_step(gamma, delta, prev);
+            if !(alpha > 0.0 && alpha.is_finite()) {
+                return Err(format!(
+                    "CG breakdown in iteration {iterations}: γ = {gamma:e}, δ = {delta:e}, α = {alpha:e}"
+                ));
             }
-            let pq = self.dots(comm, &[(&p, &q)])[0];
-            if !(pq > 0.0 && pq.is_finite()) {
-                return Err(format!("CG breakdown in iteration {iterations}: pᵀAp = {pq:e}"));
-            }
-            let alpha = rz / pq;
+            prev = Some((gamma, alpha));
             for i in 0..n {
+                p[i] = u[i] + beta * p[i];
+                s[i] = w[i] + beta * s[i];
                 x[i] += alpha * p[i];
-                r[i] -= alpha * q[i];
+                r[i] -= alpha * s[i];
             }
-            z = self.precondition(comm, &r);
-            let d = self.dots(comm, &[(&r, &r), (&r, &z)]);
-            r_norm = d[0].sqrt();
-            let beta = d[1] / rz;
-            rz = d[1];
-            for i in 0..n {
-                p[i] = z[i] + beta * p[i];
-            }
-        }
+            u = self.precondition(comm, &r, &got[3..], &clock);
+            w = self.masked_product(comm, &u, &clock);
+        };
         if self.params.laplace.boundary == Boundary::Neumann {
-            let ones = vec![1.0; n];
             let total = self.layout.nodes().iter().product::<usize>() as f64;
-            let mean = self.dots(comm, &[(&x, &ones)])[0] / total;
+            let local: f64 = x.iter().zip(&self.owned).filter(|(_, o)| **o).map(|(v, _)| v).sum();
+            let mean = reduce_on_root(comm, vec![local], &clock, |s| s)[0] / total;
             x.iter_mut().for_each(|v| *v -= mean);
         }
         let info = LaplaceInfo {
@@ -636,6 +784,21 @@ impl LevelSolver {
             area_bottom: self.areas[0],
             area_top: self.areas[1],
         };
+        if std::env::var_os("MYOMESH_SOLVE_LOG").is_some() {
+            eprintln!(
+                "solve rank {}: setup {:.3} s, {} iterations in {:.3} s: local V-cycles {:.3} s, \
+                 coarse {:.3} s, products {:.3} s, exchanges {:.3} s, reductions {:.3} s",
+                comm.rank(),
+                self.setup_seconds,
+                iterations,
+                info.seconds,
+                clock.get(Clock::LOCAL),
+                clock.get(Clock::COARSE),
+                clock.get(Clock::PRODUCT),
+                clock.get(Clock::EXCHANGE),
+                clock.get(Clock::REDUCE),
+            );
+        }
         Ok((x, info))
     }
 
@@ -669,7 +832,7 @@ impl LevelSolver {
 
     /// The local and the coarse V-cycles' grids (see [`BlockVCycle::shape`]).
     pub fn hierarchy(&self) -> String {
-        let c = self.coarse.as_ref().map(|c| (c.stride, c.vcycle.shape()));
+        let c = self.coarse.as_ref().map(|c| (c.stride, c.vcycle.as_ref().map(|v| v.shape())));
         format!("local {:?}, coarse {:?}", self.local.shape(), c)
     }
 
