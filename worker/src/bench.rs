@@ -77,6 +77,10 @@ pub fn fibers(spec: &JobSpec, fibers: usize, repeat: usize) -> Vec<BenchRow> {
     } else {
         &[Integrator::Hybrid, Integrator::Rk4, Integrator::Rk45]
     };
+    // The `fibers` command's job: its 3D mesh is improved unless --no-improve.
+    let mut spec = spec.clone();
+    spec.mesh.improve = true;
+    let spec = &spec;
     for &integrator in jobs {
         let fs = myomesh_proto::spec::FiberSpec { fibers, integrator, ..base.clone() };
         let name = format!(
@@ -113,6 +117,7 @@ pub fn fibers(spec: &JobSpec, fibers: usize, repeat: usize) -> Vec<BenchRow> {
         integrator,
         step,
         hybrid_tolerance: tol,
+        max_step: None,
     };
     let mut candidates = vec![
         cand("hybrid".into(), Integrator::Hybrid, h, None),
@@ -120,10 +125,19 @@ pub fn fibers(spec: &JobSpec, fibers: usize, repeat: usize) -> Vec<BenchRow> {
         cand(format!("rk4 h = {}", h / 4.0), Integrator::Rk4, h / 4.0, None),
     ];
     if let Ok(tols) = std::env::var("MYOMESH_HYBRID_TOLS") {
+        // "TOL" or "TOL@MAX_STEP" (the largest long step in mesh units).
         candidates = tols
             .split(',')
-            .filter_map(|t| t.parse::<f64>().ok())
-            .map(|t| cand(format!("hybrid tol {t:e}"), Integrator::Hybrid, h, Some(t)))
+            .filter_map(|t| {
+                let (tol, max) = t.split_once('@').map_or((t, None), |(a, b)| (a, Some(b)));
+                let tol = tol.parse::<f64>().ok()?;
+                let max = max.and_then(|m| m.parse::<f64>().ok());
+                let label = match max {
+                    Some(m) => format!("hybrid tol {tol:e}, max step {m}"),
+                    None => format!("hybrid tol {tol:e}"),
+                };
+                Some(Candidate { max_step: max, ..cand(label, Integrator::Hybrid, h, Some(tol)) })
+            })
             .collect();
     }
     let start = Instant::now();
@@ -132,13 +146,15 @@ pub fn fibers(spec: &JobSpec, fibers: usize, repeat: usize) -> Vec<BenchRow> {
     match c {
         Ok(list) => {
             for c in list {
+                let (wi, wj, wk, wz) = c.worst;
                 let note = format!(
-                    "trace {:.2} s vs rk4 h = {h} {:.2} s; {} fibers: deviation max {:.3} %, mean {:.4} % of the element length",
+                    "trace {:.2} s vs rk4 h = {h} {:.2} s; {} fibers: deviation max {:.3} %, mean {:.4} % of the element length; {} fibers ≥ 1 %; max at key fiber ({wi}, {wj}) point {wk} (z {wz:.2})",
                     c.seconds,
                     c.reference_seconds,
                     c.compared,
                     100.0 * c.max_deviation,
-                    100.0 * c.mean_deviation
+                    100.0 * c.mean_deviation,
+                    c.above_one_percent,
                 );
                 let name = format!("{} vs rk4 h = {h} key fibers", c.label);
                 rows.push(BenchRow {

@@ -220,6 +220,10 @@ pub struct TraceComparison {
     /// element lengths.
     pub max_deviation: f64,
     pub mean_deviation: f64,
+    /// Where the largest deviation is: key fiber (i, j), fiber point k, and its z.
+    pub worst: (usize, usize, usize, f64),
+    /// Fibers whose largest deviation is at least 1 % of the element length.
+    pub above_one_percent: usize,
 }
 
 /// An integrator and step to compare with the reference in [`compare_integrators`].
@@ -231,6 +235,8 @@ pub struct Candidate {
     /// The hybrid's tolerance per fiber element length; `None`: the default,
     /// [`trace::adaptive::HYBRID_RELATIVE_TOLERANCE`].
     pub hybrid_tolerance: Option<f64>,
+    /// The hybrid's largest long step, mesh units; `None`: the element's shortest edge.
+    pub max_step: Option<f64>,
 }
 
 /// Traces the key fibers of `spec` with RK4 at h = `spec.step` (the reference) and with each
@@ -251,36 +257,51 @@ pub fn compare_integrators(
     let n_points =
         fibers::points_for_element_length(spec.z_range[0], spec.z_range[1], spec.element_length);
     let mid_ring = mid_section(surface, &m.mesh, mesh.multiple_loops)?;
-    let run = |integrator, step, tol| {
+    let run = |integrator, step, tol: Option<f64>, max_step: Option<f64>| {
         let s = FiberSpec { integrator, step, ..spec.clone() };
         let t = Instant::now();
-        let r = key_fibers(&m.mesh, &potential, &s, key_n, n_points, &mid_ring, &progress, tol);
+        let over = tol.map(|t| (t, max_step));
+        let r = key_fibers(&m.mesh, &potential, &s, key_n, n_points, &mid_ring, &progress, over);
         r.map(|(k, _)| (k, t.elapsed().as_secs_f64()))
     };
-    let (a, ta) = run(Integrator::Rk4, spec.step, None)?;
+    let (a, ta) = run(Integrator::Rk4, spec.step, None, None)?;
     let mut out = Vec::new();
     for c in candidates {
-        let (b, tb) = run(c.integrator, c.step, c.hybrid_tolerance)?;
+        let tol = c.hybrid_tolerance.or(c.max_step.map(|_| HYBRID_DEFAULT_TOLERANCE));
+        let (b, tb) = run(c.integrator, c.step, tol, c.max_step)?;
         let d = deviation(&a, &b, key_n, spec.element_length);
         out.push(TraceComparison {
             label: c.label.clone(),
             reference_seconds: ta,
             seconds: tb,
-            compared: d.0,
-            max_deviation: d.1,
-            mean_deviation: d.2,
+            compared: d.compared,
+            max_deviation: d.max,
+            mean_deviation: d.mean,
+            worst: d.worst,
+            above_one_percent: d.above,
         });
     }
     Ok(out)
 }
 
-/// (fibers compared, max, mean) distance between the interior key fibers of `a` and `b`
-/// that both traced to both end planes, in units of `length`.
-fn deviation(a: &KeyGrid, b: &KeyGrid, key_n: usize, length: f64) -> (usize, f64, f64) {
+/// How far two tracings' key fibers are apart (see [`deviation`]).
+struct Deviation {
+    compared: usize,
+    max: f64,
+    mean: f64,
+    worst: (usize, usize, usize, f64),
+    above: usize,
+}
+
+/// The distance between the interior key fibers of `a` and `b` that both traced to both end
+/// planes, in units of `length`: fibers compared, max and mean over all points, where the
+/// max is, and how many fibers reach 1 %.
+fn deviation(a: &KeyGrid, b: &KeyGrid, key_n: usize, length: f64) -> Deviation {
     let both = |t: &(Termination, Termination)| {
         t.0 == Termination::ReachedEnd && t.1 == Termination::ReachedEnd
     };
     let (mut max, mut sum, mut count, mut compared) = (0.0f64, 0.0, 0usize, 0usize);
+    let (mut worst, mut above) = ((0, 0, 0, f64::NAN), 0);
     for j in 1..key_n - 1 {
         for i in 1..key_n - 1 {
             let f = j * key_n + i;
@@ -292,16 +313,28 @@ fn deviation(a: &KeyGrid, b: &KeyGrid, key_n: usize, length: f64) -> (usize, f64
                 continue;
             }
             compared += 1;
-            for (p, q) in a.grid.fiber(i, j).iter().zip(b.grid.fiber(i, j)) {
+            let mut fiber_max: f64 = 0.0;
+            for (k, (p, q)) in a.grid.fiber(i, j).iter().zip(b.grid.fiber(i, j)).enumerate() {
                 let d = (p - q).norm() / length;
-                max = max.max(d);
+                if d > max {
+                    max = d;
+                    worst = (i, j, k, p.z);
+                }
+                fiber_max = fiber_max.max(d);
                 sum += d;
                 count += 1;
             }
+            if fiber_max >= 0.01 {
+                above += 1;
+            }
         }
     }
-    (compared, max, sum / count.max(1) as f64)
+    Deviation { compared, max, mean: sum / count.max(1) as f64, worst, above }
 }
+
+/// The hybrid's default tolerance per element length, for candidates that only change its
+/// largest step.
+const HYBRID_DEFAULT_TOLERANCE: f64 = trace::adaptive::HYBRID_RELATIVE_TOLERANCE;
 
 struct KeyGrid {
     grid: FiberGrid,
@@ -348,7 +381,7 @@ fn key_fibers(
     n_points: usize,
     mid_ring: &[Point2],
     progress: &dyn Progress,
-    hybrid_tolerance: Option<f64>,
+    hybrid: Option<(f64, Option<f64>)>,
 ) -> Result<(KeyGrid, KeyStats), FiberError> {
     let [zb, zt] = spec.z_range;
     let mut grid = FiberGrid::new(k, k, n_points);
@@ -408,7 +441,8 @@ fn key_fibers(
             Integrator::Hybrid => trace::Integrator::Hybrid,
         },
         adaptive: trace::AdaptiveParams {
-            hybrid_tolerance: hybrid_tolerance.map_or(adaptive.hybrid_tolerance, |t| t * len),
+            hybrid_tolerance: hybrid.map_or(adaptive.hybrid_tolerance, |(t, _)| t * len),
+            max_step: hybrid.and_then(|(_, m)| m).or(adaptive.max_step),
             ..adaptive
         },
         step: spec.step,
@@ -1038,6 +1072,7 @@ mod tests {
             integrator: Integrator::Hybrid,
             step: 0.05,
             hybrid_tolerance: None,
+            max_step: None,
         };
         let r = compare_integrators(&surface, &MeshSpec::default(), &spec, &[c]).unwrap();
         let r = &r[0];

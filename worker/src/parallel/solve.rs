@@ -275,6 +275,7 @@ pub fn setup(
     params: &SolveParams,
 ) -> Result<LevelSolver, String> {
     let start = Instant::now();
+    let params = &with_env_overrides(params);
     let (me, ranks) = (comm.rank(), comm.size());
     let delta: [usize; 3] = std::array::from_fn(|d| {
         let f = params.overlap[d / 2];
@@ -401,6 +402,20 @@ pub fn setup(
         areas,
         setup_seconds: start.elapsed().as_secs_f64(),
     })
+}
+
+/// `params` with `MYOMESH_SOLVE_PARAMS=OVERLAP_XY,OVERLAP_Z,COARSE_ELEMENTS,COARSE_SIZE`
+/// applied (for measuring other settings without a rebuild; every rank must see the same).
+fn with_env_overrides(params: &SolveParams) -> SolveParams {
+    let mut p = params.clone();
+    let Ok(v) = std::env::var("MYOMESH_SOLVE_PARAMS") else { return p };
+    let f: Vec<f64> = v.split(',').filter_map(|x| x.trim().parse().ok()).collect();
+    if let [a, b, c, d] = f[..] {
+        p.overlap = [a, b];
+        p.coarse_elements = c as usize;
+        p.coarse_size = d;
+    }
+    p
 }
 
 /// The essential nodes of the coarse problem: the Dirichlet faces, or the Neumann pin.

@@ -45,6 +45,14 @@ pub struct AdaptiveParams {
     /// Largest step, mesh units; `None`: the shortest edge of the element the step starts in,
     /// so that a step never skips an element and point location stays local.
     pub max_step: Option<f64>,
+    /// Largest long step of [`Integrator::Hybrid`](super::Integrator::Hybrid), mesh units, on
+    /// top of `max_step`; `None`: no further limit. [`AdaptiveParams::for_element_length`]
+    /// sets the fiber element length L: a long step's points between its ends come from the
+    /// cubic Hermite interpolant, whose error grows as H⁴ — on the biceps 33 × 33 with steps
+    /// up to the element edge (~1.5 mm) one fiber bent near an end plane was 1.16 % of L off
+    /// RK4's there, whatever the tolerance; with H ≤ L = 0.1 mm the largest deviation is
+    /// 0.21 % at the same tracing time (`bench --fibers 33`, `MYOMESH_HYBRID_TOLS=1e-9@0.1`).
+    pub hybrid_max_step: Option<f64>,
     /// Smallest step, mesh units; below it a step is taken as it is (the controller gives up
     /// on that step, counted in [`super::TraceStats::forced_steps`]). `None`: the trace
     /// step h (`TraceParams::step`, the seed's 0.01).
@@ -66,6 +74,7 @@ impl Default for AdaptiveParams {
             tolerance: 1e-4,
             hybrid_tolerance: 1e-10,
             max_step: None,
+            hybrid_max_step: None,
             min_step: None,
             output_spacing: 0.05,
             element_faces: true,
@@ -74,12 +83,14 @@ impl Default for AdaptiveParams {
 }
 
 impl AdaptiveParams {
-    /// Tolerance 1e-5 · `length`, hybrid tolerance [`HYBRID_RELATIVE_TOLERANCE`] · `length`
-    /// and output spacing `length`/2 for fibers of element length `length`.
+    /// Tolerance 1e-5 · `length`, hybrid tolerance [`HYBRID_RELATIVE_TOLERANCE`] · `length`,
+    /// the hybrid's long steps at most `length`, and output spacing `length`/2 for fibers of
+    /// element length `length`.
     pub fn for_element_length(length: f64) -> AdaptiveParams {
         AdaptiveParams {
             tolerance: 1e-5 * length,
             hybrid_tolerance: HYBRID_RELATIVE_TOLERANCE * length,
+            hybrid_max_step: Some(length),
             output_spacing: 0.5 * length,
             ..AdaptiveParams::default()
         }

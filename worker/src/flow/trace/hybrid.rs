@@ -28,12 +28,14 @@
 //!   [`AdaptiveParams::output_spacing`](super::AdaptiveParams::output_spacing) apart; the
 //!   fiber stage interpolates linearly between them.
 //!
-//! Measured on the biceps 33 × 33 (`bench --fibers 33`): tracing 1.5–2.5 s instead of 15–29 s,
-//! mean deviation from RK4's key fibers 0.002 % of the element length, but two of 883 fibers
-//! deviate by 1.06 % and 1.16 %: each jumps by ~10⁻³ mm at one element face, where RK4's
-//! step map is discontinuous and the hybrid's point, off by the tolerance, lands on the other
-//! side of the jump (the tolerance does not change it: 1.16 / 1.18 / 1.23 % at 10⁻⁹ / 10⁻⁷ /
-//! 10⁻⁵). So RK4 stays the default.
+//! Measured on the biceps 33 × 33 (`bench --fibers 33`): with long steps up to the element
+//! edge one of 883 fibers deviated from RK4's by 1.16 % of the element length, near the
+//! bottom plane, whatever the tolerance (1.16 / 1.18 / 1.23 % at 10⁻⁹ / 10⁻⁷ / 10⁻⁵): the
+//! points inside a long step come from its cubic Hermite interpolant, whose O(H⁴) error the
+//! step's error estimate does not see, and the fibers bend there. With the long steps capped
+//! at the fiber element length ([`AdaptiveParams::hybrid_max_step`](super::AdaptiveParams))
+//! the largest deviation is 0.21 %, mean 0.002 %, at the same tracing time (about a tenth of
+//! RK4's).
 //!
 //! `max_steps` counts RK4-equivalent steps (a long step of m·h counts m), so a branch ends
 //! with `MaxSteps` where RK4 would.
@@ -83,7 +85,10 @@ impl Tracer<'_> {
                 Ok(d) => d,
                 Err(t) => return (pts, t),
             };
-            let h_max = ap.max_step.unwrap_or_else(|| self.geom.cell_min_edge(cur.cell));
+            let h_max = ap
+                .max_step
+                .unwrap_or_else(|| self.geom.cell_min_edge(cur.cell))
+                .min(ap.hybrid_max_step.unwrap_or(f64::INFINITY));
             let cap = (h_max / h).floor() as usize;
             let mut mm = m.min(cap).min(self.params.max_steps - done);
             let mut accepted = None;
