@@ -29,15 +29,22 @@ pub fn time<T>(
     note: impl Fn(&T) -> String,
 ) -> BenchRow {
     let mut times = Vec::with_capacity(repeat);
+    let mut cpu = Vec::with_capacity(repeat);
     let mut last = None;
     for _ in 0..repeat.max(1) {
-        let start = Instant::now();
+        let (start, c0) = (Instant::now(), cpu_seconds());
         let r = f();
         times.push(start.elapsed().as_secs_f64());
+        cpu.push(cpu_seconds() - c0);
         last = Some(r);
     }
     times.sort_by(f64::total_cmp);
-    let note = last.as_ref().map(&note).unwrap_or_default();
+    cpu.sort_by(f64::total_cmp);
+    let mut note = last.as_ref().map(&note).unwrap_or_default();
+    // On a shared machine the process's CPU time (all threads) is the steadier figure.
+    if cpu.iter().all(|c| c.is_finite()) {
+        note = format!("cpu min {:.2} s, median {:.2} s; {note}", cpu[0], cpu[cpu.len() / 2]);
+    }
     BenchRow {
         name: name.to_string(),
         min: times[0],
@@ -45,6 +52,17 @@ pub fn time<T>(
         max: times[times.len() - 1],
         note,
     }
+}
+
+/// User + system CPU seconds of this process so far, all threads (Linux `/proc/self/stat`,
+/// in USER_HZ = 100 ticks per second); NaN where that is not readable.
+pub fn cpu_seconds() -> f64 {
+    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else { return f64::NAN };
+    // Fields after the command name in parentheses: state is field 3, utime 14, stime 15.
+    let Some(rest) = stat.rsplit_once(')').map(|(_, r)| r) else { return f64::NAN };
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let tick = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(f64::NAN);
+    (tick(11) + tick(12)) / 100.0
 }
 
 /// The serial fiber job (Alg. 2) with `fibers` × `fibers` fibers on `spec`'s surface and

@@ -529,15 +529,16 @@ fn relax_region(s: &mut [Point2], nx: usize, ny: usize, region: &[bool], sweeps:
         .filter(|&n| region[n] && n % nx > 0 && n % nx < nx - 1 && n / nx > 0 && n / nx < ny - 1)
         .collect();
     for _ in 0..sweeps {
-        let mut moved: f64 = 0.0;
+        // The longest step, compared squared (no square root per node).
+        let mut moved2: f64 = 0.0;
         for &n in &nodes {
             let m =
                 (s[n - 1].coords + s[n + 1].coords + s[n - nx].coords + s[n + nx].coords) * 0.25;
             let step = (m - s[n].coords) * SOR_OMEGA;
-            moved = moved.max(step.norm());
+            moved2 = moved2.max(step.norm_squared());
             s[n] += step;
         }
-        if moved <= tol {
+        if moved2.sqrt() <= tol {
             break;
         }
     }
