@@ -20,11 +20,16 @@
 //! * **Preconditioner** M⁻¹ = Σ_s R_sᵀ V_s R_s + P V_0 Pᵀ: V_s is one multigrid V-cycle of the
 //!   serial solver on B_s grown by an overlap of δ elements into the neighbours (zero on the
 //!   artificial faces), V_0 a V-cycle on a coarse grid of every c-th node of the global grid,
-//!   shared by all ranks, with trilinear interpolation P. Both parts are symmetric positive
-//!   definite, so CG applies; the coarse part carries the global coupling, so the iteration
-//!   count does not grow with the number of subdomains (Smith et al. Thm. 5.1: κ ≲ 1 + H/δ).
-//! * **Dot products** are sums over the nodes each rank owns (every node has one owner), reduced
-//!   over all ranks; the stopping test ‖r‖ ≤ rel_tol·‖b‖ is the serial solver's.
+//!   solved on rank 0 for all ranks, with trilinear interpolation P. Both parts are symmetric
+//!   positive definite, so CG applies; the coarse part carries the global coupling, so the
+//!   iteration count does not grow with the number of subdomains (Smith et al. Thm. 5.1: κ ≲ 1 +
+//!   H/δ).
+//! * **Dot products** are sums over the nodes each rank owns (every node has one owner), summed on
+//!   rank 0 in rank order and sent back (point-to-point messages awaited asleep, see
+//!   [`reduce_on_root`]); CG runs in the Chronopoulos–Gear form with one such reduction per
+//!   iteration, which also carries the coarse residual, so the coarse problem is solved once,
+//!   on rank 0 ([`LevelSolver::solve`]). The stopping test ‖r‖ ≤ rel_tol·‖b‖ is the serial
+//!   solver's.
 //! * **Warm start**: p linear in z between the bottom and top faces (for Neumann the flux 1/A
 //!   through a prism), a close guess for a muscle-shaped domain.
 //! * **Ghost layers**: every rank receives the positions and values of its block grown by the
