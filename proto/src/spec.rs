@@ -292,8 +292,8 @@ pub enum Integrator {
     #[serde(alias = "adaptive")]
     Rk45,
     /// RK4 at `step` where a step meets an element face, the surface or an end plane,
-    /// error-controlled Dormand–Prince steps of several `step`, at most one fiber element
-    /// length, inside elements (tolerance 10⁻⁹ of the fiber element length): tracing ~10×
+    /// error-controlled Dormand–Prince steps of several `step`, at most three fiber element
+    /// lengths, inside elements (tolerance 10⁻⁹ of the fiber element length): tracing ~10×
     /// faster; on the biceps 33 × 33 the key fibers differ from RK4's by at most 0.46 % of the
     /// element length (`bench --fibers 33`). Not the default while the whole 33 × 33 job's
     /// 2 s target is not shown on the shared machine.

@@ -95,9 +95,10 @@ pub fn fibers(spec: &JobSpec, fibers: usize, repeat: usize) -> Vec<BenchRow> {
     } else {
         &[Integrator::Hybrid, Integrator::Rk4, Integrator::Rk45]
     };
-    // The `fibers` command's job: its 3D mesh is improved unless --no-improve.
+    // The `fibers` command's job: its 3D mesh is improved unless --no-improve
+    // (`MYOMESH_BENCH_NO_IMPROVE=1` benches the unimproved mesh).
     let mut spec = spec.clone();
-    spec.mesh.improve = true;
+    spec.mesh.improve = std::env::var_os("MYOMESH_BENCH_NO_IMPROVE").is_none();
     let spec = &spec;
     for &integrator in jobs {
         let fs = myomesh_proto::spec::FiberSpec { fibers, integrator, ..base.clone() };

@@ -95,8 +95,8 @@ enum Command {
         /// Streamline integrator: rk4 (default of the serial algorithm: fixed step --step
         /// everywhere, the reference),
         /// hybrid (RK4 at --step where a step meets an element face, the surface or an end
-        /// plane, error-controlled Dormand–Prince steps of several --step, at most one fiber
-        /// element length, inside elements — tracing ~10× faster, within 0.5 % of the element
+        /// plane, error-controlled Dormand–Prince steps of several --step, at most three fiber
+        /// element lengths, inside elements — tracing ~10× faster, within 0.5 % of the element
         /// length of RK4's fibers on the biceps), euler (the seed's), or rk45 (alias adaptive: Dormand–Prince 5(4) with steps
         /// that stop at element faces; more accurate across faces than RK4 at h = 0.01, so not
         /// RK4's fibers; the default of --algorithm parallel).

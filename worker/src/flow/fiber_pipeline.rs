@@ -235,7 +235,8 @@ pub struct Candidate {
     /// The hybrid's tolerance per fiber element length; `None`: the default,
     /// [`trace::adaptive::HYBRID_RELATIVE_TOLERANCE`].
     pub hybrid_tolerance: Option<f64>,
-    /// The hybrid's largest long step, mesh units; `None`: the element's shortest edge.
+    /// The hybrid's largest long step, mesh units (also limited by the element's shortest
+    /// edge); `None`: the default, three fiber element lengths.
     pub max_step: Option<f64>,
 }
 
@@ -442,7 +443,7 @@ fn key_fibers(
         },
         adaptive: trace::AdaptiveParams {
             hybrid_tolerance: hybrid.map_or(adaptive.hybrid_tolerance, |(t, _)| t * len),
-            max_step: hybrid.and_then(|(_, m)| m).or(adaptive.max_step),
+            hybrid_max_step: hybrid.and_then(|(_, m)| m).or(adaptive.hybrid_max_step),
             ..adaptive
         },
         step: spec.step,

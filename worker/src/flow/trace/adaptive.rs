@@ -47,11 +47,12 @@ pub struct AdaptiveParams {
     pub max_step: Option<f64>,
     /// Largest long step of [`Integrator::Hybrid`](super::Integrator::Hybrid), mesh units, on
     /// top of `max_step`; `None`: no further limit. [`AdaptiveParams::for_element_length`]
-    /// sets the fiber element length L: a long step's points between its ends come from the
-    /// cubic Hermite interpolant, whose error grows as H⁴ — on the biceps 33 × 33 with steps
-    /// up to the element edge (~1.5 mm) one fiber bent near an end plane was 1.16 % of L off
-    /// RK4's there, whatever the tolerance; with H ≤ L = 0.1 mm the largest deviation is
-    /// 0.21 % at the same tracing time (`bench --fibers 33`, `MYOMESH_HYBRID_TOLS=1e-9@0.1`).
+    /// sets 3 L (L the fiber element length): a long step's points between its ends come from
+    /// the cubic Hermite interpolant, whose O(H⁴) error the step control does not see. Measured
+    /// on the biceps 33 × 33 (`bench --fibers 33`, `MYOMESH_HYBRID_TOLS=1e-9@H`, largest
+    /// deviation from RK4's key fibers): unimproved mesh 0.359 % for H = 0.2 … 0.5 mm, 1.16 %
+    /// for H = 1 mm and without a limit (steps up to the element edge, ~1.5 mm; near an end
+    /// plane, where the fibers bend); improved mesh (the `fibers` default) 0.457 % for every H.
     pub hybrid_max_step: Option<f64>,
     /// Smallest step, mesh units; below it a step is taken as it is (the controller gives up
     /// on that step, counted in [`super::TraceStats::forced_steps`]). `None`: the trace
@@ -84,13 +85,13 @@ impl Default for AdaptiveParams {
 
 impl AdaptiveParams {
     /// Tolerance 1e-5 · `length`, hybrid tolerance [`HYBRID_RELATIVE_TOLERANCE`] · `length`,
-    /// the hybrid's long steps at most `length`, and output spacing `length`/2 for fibers of
+    /// the hybrid's long steps at most 3 · `length`, and output spacing `length`/2 for fibers of
     /// element length `length`.
     pub fn for_element_length(length: f64) -> AdaptiveParams {
         AdaptiveParams {
             tolerance: 1e-5 * length,
             hybrid_tolerance: HYBRID_RELATIVE_TOLERANCE * length,
-            hybrid_max_step: Some(length),
+            hybrid_max_step: Some(3.0 * length),
             output_spacing: 0.5 * length,
             ..AdaptiveParams::default()
         }

@@ -29,14 +29,14 @@
 //!   fiber stage interpolates linearly between them.
 //!
 //! Measured on the biceps 33 × 33 (`bench --fibers 33`): with long steps up to the element
-//! edge one of 883 fibers deviated from RK4's by 1.16 % of the element length, near the
-//! bottom plane, whatever the tolerance (1.16 / 1.18 / 1.23 % at 10⁻⁹ / 10⁻⁷ / 10⁻⁵): the
-//! points inside a long step come from its cubic Hermite interpolant, whose O(H⁴) error the
-//! step's error estimate does not see, and the fibers bend there. With the long steps capped
-//! at the fiber element length ([`AdaptiveParams::hybrid_max_step`](super::AdaptiveParams))
-//! the largest deviation is 0.21 %, mean 0.002 %, at the same tracing time (about a tenth of
-//! RK4's).
-//!
+//! edge one of 883 fibers deviated from RK4's by 1.16 % of the element length on the
+//! unimproved mesh, near the bottom plane, whatever the tolerance (1.16 / 1.18 / 1.23 % at
+//! 10⁻⁹ / 10⁻⁷ / 10⁻⁵): the points inside a long step come from its cubic Hermite
+//! interpolant, whose O(H⁴) error the step's error estimate does not see, and the fibers bend
+//! there. With the long steps capped at three fiber element lengths
+//! ([`AdaptiveParams::hybrid_max_step`](super::AdaptiveParams)) the largest deviation is
+//! 0.36 % (unimproved mesh) / 0.46 % (improved), mean 0.002 %, tracing ~10× faster than RK4.
+
 //! `max_steps` counts RK4-equivalent steps (a long step of m·h counts m), so a branch ends
 //! with `MaxSteps` where RK4 would.
 
