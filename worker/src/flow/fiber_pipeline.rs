@@ -220,6 +220,10 @@ pub struct TraceComparison {
     /// element lengths.
     pub max_deviation: f64,
     pub mean_deviation: f64,
+    /// Where the largest deviation is: key fiber (i, j), fiber point k, and its z.
+    pub worst: (usize, usize, usize, f64),
+    /// Fibers whose largest deviation is at least 1 % of the element length.
+    pub above_one_percent: usize,
 }
 
 /// An integrator and step to compare with the reference in [`compare_integrators`].
@@ -231,6 +235,9 @@ pub struct Candidate {
     /// The hybrid's tolerance per fiber element length; `None`: the default,
     /// [`trace::adaptive::HYBRID_RELATIVE_TOLERANCE`].
     pub hybrid_tolerance: Option<f64>,
+    /// The hybrid's largest long step, mesh units (also limited by the element's shortest
+    /// edge); `None`: the default, three fiber element lengths.
+    pub max_step: Option<f64>,
 }
 
 /// Traces the key fibers of `spec` with RK4 at h = `spec.step` (the reference) and with each
@@ -251,36 +258,51 @@ pub fn compare_integrators(
     let n_points =
         fibers::points_for_element_length(spec.z_range[0], spec.z_range[1], spec.element_length);
     let mid_ring = mid_section(surface, &m.mesh, mesh.multiple_loops)?;
-    let run = |integrator, step, tol| {
+    let run = |integrator, step, tol: Option<f64>, max_step: Option<f64>| {
         let s = FiberSpec { integrator, step, ..spec.clone() };
         let t = Instant::now();
-        let r = key_fibers(&m.mesh, &potential, &s, key_n, n_points, &mid_ring, &progress, tol);
+        let over = tol.map(|t| (t, max_step));
+        let r = key_fibers(&m.mesh, &potential, &s, key_n, n_points, &mid_ring, &progress, over);
         r.map(|(k, _)| (k, t.elapsed().as_secs_f64()))
     };
-    let (a, ta) = run(Integrator::Rk4, spec.step, None)?;
+    let (a, ta) = run(Integrator::Rk4, spec.step, None, None)?;
     let mut out = Vec::new();
     for c in candidates {
-        let (b, tb) = run(c.integrator, c.step, c.hybrid_tolerance)?;
+        let tol = c.hybrid_tolerance.or(c.max_step.map(|_| HYBRID_DEFAULT_TOLERANCE));
+        let (b, tb) = run(c.integrator, c.step, tol, c.max_step)?;
         let d = deviation(&a, &b, key_n, spec.element_length);
         out.push(TraceComparison {
             label: c.label.clone(),
             reference_seconds: ta,
             seconds: tb,
-            compared: d.0,
-            max_deviation: d.1,
-            mean_deviation: d.2,
+            compared: d.compared,
+            max_deviation: d.max,
+            mean_deviation: d.mean,
+            worst: d.worst,
+            above_one_percent: d.above,
         });
     }
     Ok(out)
 }
 
-/// (fibers compared, max, mean) distance between the interior key fibers of `a` and `b`
-/// that both traced to both end planes, in units of `length`.
-fn deviation(a: &KeyGrid, b: &KeyGrid, key_n: usize, length: f64) -> (usize, f64, f64) {
+/// How far two tracings' key fibers are apart (see [`deviation`]).
+struct Deviation {
+    compared: usize,
+    max: f64,
+    mean: f64,
+    worst: (usize, usize, usize, f64),
+    above: usize,
+}
+
+/// The distance between the interior key fibers of `a` and `b` that both traced to both end
+/// planes, in units of `length`: fibers compared, max and mean over all points, where the
+/// max is, and how many fibers reach 1 %.
+fn deviation(a: &KeyGrid, b: &KeyGrid, key_n: usize, length: f64) -> Deviation {
     let both = |t: &(Termination, Termination)| {
         t.0 == Termination::ReachedEnd && t.1 == Termination::ReachedEnd
     };
     let (mut max, mut sum, mut count, mut compared) = (0.0f64, 0.0, 0usize, 0usize);
+    let (mut worst, mut above) = ((0, 0, 0, f64::NAN), 0);
     for j in 1..key_n - 1 {
         for i in 1..key_n - 1 {
             let f = j * key_n + i;
@@ -292,16 +314,28 @@ fn deviation(a: &KeyGrid, b: &KeyGrid, key_n: usize, length: f64) -> (usize, f64
                 continue;
             }
             compared += 1;
-            for (p, q) in a.grid.fiber(i, j).iter().zip(b.grid.fiber(i, j)) {
+            let mut fiber_max: f64 = 0.0;
+            for (k, (p, q)) in a.grid.fiber(i, j).iter().zip(b.grid.fiber(i, j)).enumerate() {
                 let d = (p - q).norm() / length;
-                max = max.max(d);
+                if d > max {
+                    max = d;
+                    worst = (i, j, k, p.z);
+                }
+                fiber_max = fiber_max.max(d);
                 sum += d;
                 count += 1;
             }
+            if fiber_max >= 0.01 {
+                above += 1;
+            }
         }
     }
-    (compared, max, sum / count.max(1) as f64)
+    Deviation { compared, max, mean: sum / count.max(1) as f64, worst, above }
 }
+
+/// The hybrid's default tolerance per element length, for candidates that only change its
+/// largest step.
+const HYBRID_DEFAULT_TOLERANCE: f64 = trace::adaptive::HYBRID_RELATIVE_TOLERANCE;
 
 struct KeyGrid {
     grid: FiberGrid,
@@ -348,7 +382,7 @@ fn key_fibers(
     n_points: usize,
     mid_ring: &[Point2],
     progress: &dyn Progress,
-    hybrid_tolerance: Option<f64>,
+    hybrid: Option<(f64, Option<f64>)>,
 ) -> Result<(KeyGrid, KeyStats), FiberError> {
     let [zb, zt] = spec.z_range;
     let mut grid = FiberGrid::new(k, k, n_points);
@@ -408,7 +442,8 @@ fn key_fibers(
             Integrator::Hybrid => trace::Integrator::Hybrid,
         },
         adaptive: trace::AdaptiveParams {
-            hybrid_tolerance: hybrid_tolerance.map_or(adaptive.hybrid_tolerance, |t| t * len),
+            hybrid_tolerance: hybrid.map_or(adaptive.hybrid_tolerance, |(t, _)| t * len),
+            hybrid_max_step: hybrid.and_then(|(_, m)| m).or(adaptive.hybrid_max_step),
             ..adaptive
         },
         step: spec.step,
@@ -444,6 +479,39 @@ fn key_fibers(
     Ok((KeyGrid { grid, terminations }, stats))
 }
 
+/// `f(0) … f(n − 1)` on up to `std::thread::available_parallelism` threads, each taking a
+/// contiguous run of indices; the results in index order. The fiber levels are independent,
+/// so the results do not depend on the thread count.
+fn par_levels<T: Send>(n: usize, f: impl Fn(usize) -> T + Sync) -> Vec<T> {
+    let threads = std::thread::available_parallelism().map_or(1, |t| t.get()).min(n.max(1));
+    if threads <= 1 {
+        return (0..n).map(f).collect();
+    }
+    let chunk = n.div_ceil(threads);
+    let f = &f;
+    std::thread::scope(|s| {
+        let handles: Vec<_> = (0..threads)
+            .map(|t| {
+                s.spawn(move || (t * chunk..((t + 1) * chunk).min(n)).map(f).collect::<Vec<T>>())
+            })
+            .collect();
+        let mut out = Vec::with_capacity(n);
+        for h in handles {
+            out.extend(h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)));
+        }
+        out
+    })
+}
+
+/// Writes plane points `level` (index j·nx + i) back into level k of `grid` (z unchanged).
+fn set_level(grid: &mut FiberGrid, k: usize, level: &[Point2]) {
+    let np = grid.n_points;
+    for (f, q) in level.iter().enumerate() {
+        grid.points[f * np + k].x = q.x;
+        grid.points[f * np + k].y = q.y;
+    }
+}
+
 /// The surface's cross-section at every fiber level.
 fn cross_sections(
     surface: &Surface,
@@ -453,36 +521,41 @@ fn cross_sections(
     let zindex = rings::ZIndex::new(surface);
     let f = grid.valid.iter().position(|&v| v).unwrap_or(0);
     let fiber = &grid.points[f * grid.n_points..(f + 1) * grid.n_points];
-    fiber
-        .iter()
-        .enumerate()
-        .map(|(k, p)| {
-            rings::slice_at(surface, &zindex, k, p.z, &rings::RingParams { multiple_loops: loops })
-                .map(|r| r.ring.points)
-                .map_err(|e| FiberError::Mesh(MeshError::from(e)))
-        })
-        .collect()
+    par_levels(fiber.len(), |k| {
+        let params = rings::RingParams { multiple_loops: loops };
+        rings::slice_at(surface, &zindex, k, fiber[k].z, &params)
+            .map(|r| r.ring.points)
+            .map_err(|e| FiberError::Mesh(MeshError::from(e)))
+    })
+    .into_iter()
+    .collect()
 }
 
 /// Moves interior fiber points that lie outside the level's cross-section onto it; returns
 /// how many moved.
 fn contain(sections: &[Vec<Point2>], grid: &mut FiberGrid) -> usize {
-    let (nx, ny, np) = (grid.nx, grid.ny, grid.n_points);
-    let mut moved = 0;
-    for j in 1..ny.saturating_sub(1) {
-        for i in 1..nx.saturating_sub(1) {
-            let f = (j * nx + i) * np;
-            for (k, ring) in sections.iter().enumerate() {
-                let p = grid.points[f + k];
-                let q = Point2::new(p.x, p.y);
+    let (nx, ny) = (grid.nx, grid.ny);
+    let levels = par_levels(sections.len().min(grid.n_points), |k| {
+        let ring = &sections[k];
+        let mut level = grid.level(k);
+        let mut moved = 0;
+        for j in 1..ny.saturating_sub(1) {
+            for i in 1..nx.saturating_sub(1) {
+                let q = level[j * nx + i];
                 if !point_in_polygon(q, ring) {
-                    let r = nearest_on_ring(ring, q);
-                    grid.points[f + k].x = r.x;
-                    grid.points[f + k].y = r.y;
+                    level[j * nx + i] = nearest_on_ring(ring, q);
                     moved += 1;
                 }
             }
         }
+        (level, moved)
+    });
+    let mut moved = 0;
+    for (k, (level, m)) in levels.iter().enumerate() {
+        if *m > 0 {
+            set_level(grid, k, level);
+        }
+        moved += m;
     }
     moved
 }
@@ -497,14 +570,16 @@ fn surface_fibers(sections: &[Vec<Point2>], grid: &mut FiberGrid) {
         .flat_map(|j| (0..nx).map(move |i| (i, j)))
         .filter(|&(i, j)| i == 0 || j == 0 || i == nx - 1 || j == ny - 1)
         .collect();
-    let mut out: Vec<Vec<Point3>> = vec![Vec::with_capacity(np); boundary.len()];
-    for (k, ring) in sections.iter().enumerate().take(np) {
+    // Level by level in parallel: lv[q] is boundary fiber q's point at level k.
+    let levels = par_levels(sections.len().min(np), |k| {
+        let ring = &sections[k];
+        let mut lv: Vec<Point3> = Vec::with_capacity(boundary.len());
         let z = grid.fiber(1, 1)[k].z;
         let level = grid.level(k);
         // The grid's orientation in the plane (the quad checks below are for its sense).
         let sense = fibers::fold::orientation(&level, nx, ny);
         let at = |i: usize, j: usize| level[j * nx + i];
-        for (q, &(i, j)) in boundary.iter().enumerate() {
+        for &(i, j) in &boundary {
             // The interior neighbour one step in, and the next one further in.
             let step = |c: usize, n: usize| {
                 if c == 0 {
@@ -526,7 +601,7 @@ fn surface_fibers(sections: &[Vec<Point2>], grid: &mut FiberGrid) {
                 p1 - (at(i, j) - p1)
             };
             let hit = ray_exit(ring, p1, p1 - p2).unwrap_or_else(|| nearest_on_ring(ring, p1));
-            out[q].push(Point3::new(hit.x, hit.y, z));
+            lv.push(Point3::new(hit.x, hit.y, z));
         }
         // Side fibers: equidistant in arc length along the cross-section between the corner
         // fibers' points (as the original samples ring sections between corner streamlines,
@@ -538,7 +613,7 @@ fn surface_fibers(sections: &[Vec<Point2>], grid: &mut FiberGrid) {
         let idx =
             |c: (usize, usize)| boundary.iter().position(|&b| b == c).expect("boundary fiber");
         let mut corner_pts: Vec<Point2> =
-            corners.iter().map(|&c| Point2::new(out[idx(c)][k].x, out[idx(c)][k].y)).collect();
+            corners.iter().map(|&c| Point2::new(lv[idx(c)].x, lv[idx(c)].y)).collect();
         let mut sides = place_sides(ring, &cum, &corner_pts, nx, ny);
         for (c, &(ci, cj)) in corners.iter().enumerate() {
             let (ai, bj) = (if ci == 0 { 1 } else { ci - 1 }, if cj == 0 { 1 } else { cj - 1 });
@@ -572,14 +647,16 @@ fn surface_fibers(sections: &[Vec<Point2>], grid: &mut FiberGrid) {
         }
         sides = place_sides(ring, &cum, &corner_pts, nx, ny);
         for (c, &corner) in corners.iter().enumerate() {
-            out[idx(corner)][k] = Point3::new(corner_pts[c].x, corner_pts[c].y, z);
+            lv[idx(corner)] = Point3::new(corner_pts[c].x, corner_pts[c].y, z);
         }
         for (i, j, p) in sides {
-            out[idx((i, j))][k] = Point3::new(p.x, p.y, z);
+            lv[idx((i, j))] = Point3::new(p.x, p.y, z);
         }
-    }
+        lv
+    });
     for (q, &(i, j)) in boundary.iter().enumerate() {
-        grid.set(i, j, &out[q]);
+        let fiber: Vec<Point3> = levels.iter().map(|lv| lv[q]).collect();
+        grid.set(i, j, &fiber);
     }
 }
 
@@ -910,16 +987,17 @@ fn respace_line(level: &mut [Point2], nodes: &[usize]) {
 fn untangle(sections: &[Vec<Point2>], grid: &mut FiberGrid) -> usize {
     let (nx, ny, np) = (grid.nx, grid.ny, grid.n_points);
     let params = fibers::fold::FoldParams::default();
-    let mut moved = 0;
-    for (k, ring) in sections.iter().enumerate().take(np) {
+    let levels = par_levels(sections.len().min(np), |k| {
         let mut level = grid.level(k);
-        let r = fibers::fold::Ring::new(ring);
+        let r = fibers::fold::Ring::new(&sections[k]);
         let info = fibers::fold::untangle_level(&mut level, nx, ny, Some(&r), &params);
-        moved += info.moved;
-        for (f, p) in level.iter().enumerate() {
-            grid.points[f * np + k].x = p.x;
-            grid.points[f * np + k].y = p.y;
-        }
+        (level, info.moved)
+    });
+    let mut moved = 0;
+    // Written back whatever moved: moves below the count's threshold are kept too.
+    for (k, (level, m)) in levels.iter().enumerate() {
+        set_level(grid, k, level);
+        moved += m;
     }
     moved
 }
@@ -995,6 +1073,7 @@ mod tests {
             integrator: Integrator::Hybrid,
             step: 0.05,
             hybrid_tolerance: None,
+            max_step: None,
         };
         let r = compare_integrators(&surface, &MeshSpec::default(), &spec, &[c]).unwrap();
         let r = &r[0];
