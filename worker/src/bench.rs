@@ -29,15 +29,22 @@ pub fn time<T>(
     note: impl Fn(&T) -> String,
 ) -> BenchRow {
     let mut times = Vec::with_capacity(repeat);
+    let mut cpu = Vec::with_capacity(repeat);
     let mut last = None;
     for _ in 0..repeat.max(1) {
-        let start = Instant::now();
+        let (start, c0) = (Instant::now(), cpu_seconds());
         let r = f();
         times.push(start.elapsed().as_secs_f64());
+        cpu.push(cpu_seconds() - c0);
         last = Some(r);
     }
     times.sort_by(f64::total_cmp);
-    let note = last.as_ref().map(&note).unwrap_or_default();
+    cpu.sort_by(f64::total_cmp);
+    let mut note = last.as_ref().map(&note).unwrap_or_default();
+    // On a shared machine the process's CPU time (all threads) is the steadier figure.
+    if cpu.iter().all(|c| c.is_finite()) {
+        note = format!("cpu min {:.2} s, median {:.2} s; {note}", cpu[0], cpu[cpu.len() / 2]);
+    }
     BenchRow {
         name: name.to_string(),
         min: times[0],
@@ -45,6 +52,17 @@ pub fn time<T>(
         max: times[times.len() - 1],
         note,
     }
+}
+
+/// User + system CPU seconds of this process so far, all threads (Linux `/proc/self/stat`,
+/// in USER_HZ = 100 ticks per second); NaN where that is not readable.
+pub fn cpu_seconds() -> f64 {
+    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else { return f64::NAN };
+    // Fields after the command name in parentheses: state is field 3, utime 14, stime 15.
+    let Some(rest) = stat.rsplit_once(')').map(|(_, r)| r) else { return f64::NAN };
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let tick = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(f64::NAN);
+    (tick(11) + tick(12)) / 100.0
 }
 
 /// The serial fiber job (Alg. 2) with `fibers` × `fibers` fibers on `spec`'s surface and
@@ -77,6 +95,11 @@ pub fn fibers(spec: &JobSpec, fibers: usize, repeat: usize) -> Vec<BenchRow> {
     } else {
         &[Integrator::Hybrid, Integrator::Rk4, Integrator::Rk45]
     };
+    // The `fibers` command's job: its 3D mesh is improved unless --no-improve
+    // (`MYOMESH_BENCH_NO_IMPROVE=1` benches the unimproved mesh).
+    let mut spec = spec.clone();
+    spec.mesh.improve = std::env::var_os("MYOMESH_BENCH_NO_IMPROVE").is_none();
+    let spec = &spec;
     for &integrator in jobs {
         let fs = myomesh_proto::spec::FiberSpec { fibers, integrator, ..base.clone() };
         let name = format!(
@@ -113,6 +136,7 @@ pub fn fibers(spec: &JobSpec, fibers: usize, repeat: usize) -> Vec<BenchRow> {
         integrator,
         step,
         hybrid_tolerance: tol,
+        max_step: None,
     };
     let mut candidates = vec![
         cand("hybrid".into(), Integrator::Hybrid, h, None),
@@ -120,10 +144,19 @@ pub fn fibers(spec: &JobSpec, fibers: usize, repeat: usize) -> Vec<BenchRow> {
         cand(format!("rk4 h = {}", h / 4.0), Integrator::Rk4, h / 4.0, None),
     ];
     if let Ok(tols) = std::env::var("MYOMESH_HYBRID_TOLS") {
+        // "TOL" or "TOL@MAX_STEP" (the largest long step in mesh units).
         candidates = tols
             .split(',')
-            .filter_map(|t| t.parse::<f64>().ok())
-            .map(|t| cand(format!("hybrid tol {t:e}"), Integrator::Hybrid, h, Some(t)))
+            .filter_map(|t| {
+                let (tol, max) = t.split_once('@').map_or((t, None), |(a, b)| (a, Some(b)));
+                let tol = tol.parse::<f64>().ok()?;
+                let max = max.and_then(|m| m.parse::<f64>().ok());
+                let label = match max {
+                    Some(m) => format!("hybrid tol {tol:e}, max step {m}"),
+                    None => format!("hybrid tol {tol:e}"),
+                };
+                Some(Candidate { max_step: max, ..cand(label, Integrator::Hybrid, h, Some(tol)) })
+            })
             .collect();
     }
     let start = Instant::now();
@@ -132,13 +165,15 @@ pub fn fibers(spec: &JobSpec, fibers: usize, repeat: usize) -> Vec<BenchRow> {
     match c {
         Ok(list) => {
             for c in list {
+                let (wi, wj, wk, wz) = c.worst;
                 let note = format!(
-                    "trace {:.2} s vs rk4 h = {h} {:.2} s; {} fibers: deviation max {:.3} %, mean {:.4} % of the element length",
+                    "trace {:.2} s vs rk4 h = {h} {:.2} s; {} fibers: deviation max {:.3} %, mean {:.4} % of the element length; {} fibers ≥ 1 %; max at key fiber ({wi}, {wj}) point {wk} (z {wz:.2})",
                     c.seconds,
                     c.reference_seconds,
                     c.compared,
                     100.0 * c.max_deviation,
-                    100.0 * c.mean_deviation
+                    100.0 * c.mean_deviation,
+                    c.above_one_percent,
                 );
                 let name = format!("{} vs rk4 h = {h} key fibers", c.label);
                 rows.push(BenchRow {
@@ -266,7 +301,8 @@ pub fn table(rows: &[BenchRow]) -> String {
 /// (the user's command, files written to a temporary directory), `repeat` times. One row for
 /// the whole job (wall time of the `mpirun`), then one per stage as `quality.json` reports it
 /// (surface, per level: mesh, laplace, ghost layers, trace; write, report), so the growth from
-/// ℓ to ℓ + 1 can be read per stage.
+/// ℓ to ℓ + 1 can be read per stage; the job row's note adds each level's peak resident memory
+/// (largest rank and the sum over the level's ranks, `quality.json` `levels[].peak_rss_mib_*`).
 pub fn parallel(
     surface: &Path,
     z_range: (f64, f64),
@@ -358,6 +394,22 @@ pub fn parallel(
                 inner["angle_variance"].as_f64().unwrap_or(f64::NAN),
                 q["laplace_unknowns"]
             );
+            let rss: Vec<String> = q["levels"]
+                .as_array()
+                .into_iter()
+                .flatten()
+                .filter_map(|l| {
+                    let (m, t) =
+                        (l["peak_rss_mib_max"].as_f64()?, l["peak_rss_mib_total"].as_f64()?);
+                    Some(format!("level {} {m:.0}/{t:.0}", l["level"]))
+                })
+                .collect();
+            if !rss.is_empty() {
+                note.push_str(&format!(
+                    "; peak RSS MiB (largest rank/all ranks): {}",
+                    rss.join(", ")
+                ));
+            }
         }
         let row = |name: String, mut t: Vec<f64>, note: String| {
             t.sort_by(f64::total_cmp);
