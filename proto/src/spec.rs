@@ -282,9 +282,8 @@ impl Default for OutputSpec {
 pub enum Integrator {
     /// Explicit Euler, as in the seed.
     Euler,
-    /// Classical fourth-order Runge–Kutta at the fixed step `step` (the reference and the
-    /// default).
-    #[default]
+    /// Classical fourth-order Runge–Kutta at the fixed step `step` everywhere (the reference
+    /// the other integrators are measured against).
     Rk4,
     /// Dormand–Prince 5(4) with error-controlled steps that stop at element faces
     /// (tolerance 10⁻⁵ of the fiber element length, steps up to one element edge, `step` the
@@ -295,8 +294,8 @@ pub enum Integrator {
     /// error-controlled Dormand–Prince steps of several `step`, at most three fiber element
     /// lengths, inside elements (tolerance 10⁻⁹ of the fiber element length): tracing ~10×
     /// faster; on the biceps 33 × 33 the key fibers differ from RK4's by at most 0.46 % of the
-    /// element length (`bench --fibers 33`). Not the default while the whole 33 × 33 job's
-    /// 2 s target is not shown on the shared machine.
+    /// element length (`bench --fibers 33`). The default of the serial algorithm.
+    #[default]
     Hybrid,
 }
 
@@ -391,7 +390,7 @@ impl Default for FiberSpec {
             z_range: [72.0, 220.0],
             fibers: 9,
             fine: 0,
-            integrator: Integrator::Rk4,
+            integrator: Integrator::Hybrid,
             step: 0.01,
             boundary: FlowBoundary::Dirichlet,
             // The original's settings_generate.py default; measured on the biceps, 17 × 17:

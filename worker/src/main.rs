@@ -92,12 +92,11 @@ enum Command {
         /// m: fine fibers interpolated between traced key fibers ((m+1) must divide N−1).
         #[arg(long, default_value_t = 0)]
         fine: usize,
-        /// Streamline integrator: rk4 (default of the serial algorithm: fixed step --step
-        /// everywhere, the reference),
-        /// hybrid (RK4 at --step where a step meets an element face, the surface or an end
-        /// plane, error-controlled Dormand–Prince steps of several --step, at most three fiber
-        /// element lengths, inside elements — tracing ~10× faster, within 0.5 % of the element
-        /// length of RK4's fibers on the biceps), euler (the seed's), or rk45 (alias adaptive: Dormand–Prince 5(4) with steps
+        /// Streamline integrator: hybrid (the default of the serial algorithm: RK4 at --step
+        /// where a step meets an element face, the surface or an end plane, error-controlled
+        /// Dormand–Prince steps of several --step, at most three fiber element lengths, inside
+        /// elements — tracing ~10× faster than rk4, within 0.5 % of the element length of its
+        /// fibers on the biceps), rk4 (fixed step --step everywhere, the reference), euler (the seed's), or rk45 (alias adaptive: Dormand–Prince 5(4) with steps
         /// that stop at element faces; more accurate across faces than RK4 at h = 0.01, so not
         /// RK4's fibers; the default of --algorithm parallel).
         #[arg(long, value_parser = parse_integrator)]
@@ -635,7 +634,7 @@ fn run(cli: &Cli) -> Result<()> {
                 integrator: integrator.unwrap_or(if *algorithm == FiberAlgorithm::Parallel {
                     Integrator::Rk45
                 } else {
-                    Integrator::Rk4
+                    Integrator::Hybrid
                 }),
                 step: *step,
                 boundary: *bc,

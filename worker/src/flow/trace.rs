@@ -80,10 +80,10 @@ pub struct EndPlanes {
 /// Tunables of [`trace`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct TraceParams {
-    /// Default [`Integrator::Rk4`]: at equal cost per length it is far more accurate than
-    /// the seed's Euler (see [`euler_rk4_study`]); Euler is kept for comparison. The fiber
-    /// jobs default to it too; [`Integrator::Hybrid`] is ~10× faster but not within 1 % of
-    /// the element length of RK4's fibers everywhere (see its module).
+    /// Default [`Integrator::Rk4`], the reference: at equal cost per length it is far more
+    /// accurate than the seed's Euler (see [`euler_rk4_study`]); Euler is kept for
+    /// comparison. The serial fiber jobs default to [`Integrator::Hybrid`] (~10× faster,
+    /// within 0.5 % of the element length of RK4's fibers on the biceps; see its module).
     pub integrator: Integrator,
     /// Step width h in mesh units (arc length per step). Default 0.01, the seed's [1.4.6].
     pub step: f64,
