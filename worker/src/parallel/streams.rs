@@ -438,7 +438,8 @@ pub fn trace_level(
     if final_level {
         let seed_z = if place.r == 1 { 0 } else { half };
         let own = (place.z == seed_z).then(|| sub.slice(seed_level));
-        let seeds = smoothed_seeds(comm, place, n, own.as_deref());
+        let z = sub.node(0, 0, seed_level).z;
+        let seeds = smoothed_seeds(ctx, comm, place, n, own.as_deref(), z);
         if let Some(s) = seeds {
             received = Some(
                 s.into_iter()
@@ -523,38 +524,72 @@ fn all_nodes_of(n: usize) -> Vec<(usize, usize)> {
     (0..n).flat_map(|j| (0..n).map(move |i| (i, j))).collect()
 }
 
-/// Sweeps of the global seed smoothing at most.
-const SEED_SWEEPS: usize = 500;
+/// Tunables of the last level's global seed smoothing ([`smoothed_seeds`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SeedParams {
+    /// Sweeps (each an interior Gauss–Seidel sweep and a boundary sliding pass). Default 500
+    /// (the interior settles within that on the biceps, ℓ = 1).
+    pub sweeps: usize,
+    /// Fraction of the way to its target a boundary node moves per pass. Default 0.5.
+    pub blend: f64,
+    /// Weight of orthogonality in a boundary node's target: its target along the
+    /// cross-section is (1 − w)·(the arc midpoint of its ring neighbours) + w·(the foot of its
+    /// inner neighbour). Default 0.0125, measured on the biceps (ℓ = 1, m = 0, 15 × 15 length /
+    /// angle variance): 0 → 0.0126 / 0.126 (equal spacing only), 0.01 → 0.0125 / 0.117,
+    /// 0.015 → 0.0129 / 0.113, 0.02 → 0.0134 / 0.109, 0.05 → 0.020 / 0.090, 1 → 0.127 /
+    /// 0.051 (a free-sliding boundary: right angles, but the spacing goes conformal); the
+    /// 31 × 31 length variance (ℓ = 1, m = 1) rises above 0.0214 from w ≈ 0.015 on.
+    pub orthogonality: f64,
+}
+
+impl Default for SeedParams {
+    fn default() -> Self {
+        SeedParams { sweeps: 500, blend: 0.5, orthogonality: 0.0125 }
+    }
+}
 
 /// The seeds of the last level [seed 1.5.4, line 3.9]: the subdomains' meshes at the seed
-/// height (the slice at the vertical centre, shared by the two middle z ranks) form one
-/// structured grid of R·(n − 1) + 1 nodes per direction; its interior nodes — those on the
+/// height `own_z` (the slice at the vertical centre, shared by the two middle z ranks) form
+/// one structured grid of R·(n − 1) + 1 nodes per direction; its interior nodes — those on the
 /// faces between subdomains included — are smoothed as one grid (the seed's Laplacian
 /// smoothing, 1.5.2: each node to the weighted centre of its eight neighbours, a move kept only
-/// if its four quads stay strictly convex, until it settles), the nodes on the surface fixed.
-/// Each subdomain was smoothed with its own border fixed, so without this the grid kinks at
-/// every face between subdomains (measured on the biceps, ℓ = 1: the x-edges of the 15 × 15
-/// grid at the seed height 0.74–1.58 of their mean). Every rank computes the same smoothing
-/// from the gathered slices and returns its own n × n block (x fastest); `own` is this rank's
-/// seed slice if it holds one. Collective on `comm`.
+/// if its four quads stay strictly convex). Each subdomain was smoothed with its own border
+/// fixed, so without this the grid kinks at every face between subdomains (measured on the
+/// biceps, ℓ = 1: the x-edges of the 15 × 15 grid at the seed height 0.74–1.58 of their mean).
+///
+/// The surface nodes (not traced; the last level's surface fibers come from
+/// `fill_surface`) only shape the interior: they start equidistant in arc length between the
+/// four grid corners on the cross-section at the seed height and slide along it with the
+/// smoothing ([`slide_boundary`], [`SeedParams`]), so the column next to the surface is spaced
+/// like its neighbours instead of inheriting the subdomains' unequal ring sections (biceps,
+/// ℓ = 1: 15 × 15 length / angle variance 0.0138 / 0.124 with them fixed). Every rank computes
+/// the same smoothing from the gathered slices and returns its own n × n block (x fastest);
+/// `own` is this rank's seed slice if it holds one. Collective on `comm`.
 fn smoothed_seeds(
+    ctx: &Context,
     comm: &dyn Comm,
     place: Place,
     n: usize,
     own: Option<&[Point2]>,
+    own_z: f64,
 ) -> Option<Vec<Point2>> {
-    let flat: Vec<f64> =
+    let mut flat: Vec<f64> =
         own.map(|s| s.iter().flat_map(|p| [p.x, p.y]).collect()).unwrap_or_default();
+    if own.is_some() {
+        flat.push(own_z);
+    }
     let all = comm.all_gather(&f64s_to_bytes(&flat));
     let r = place.r;
     let g = r * (n - 1) + 1;
     let mut grid = vec![Point2::origin(); g * g];
     let mut filled = vec![false; g * g];
+    let mut z = None;
     for (q, bytes) in all.iter().enumerate() {
         let v = bytes_to_f64s(bytes);
-        if v.len() != 2 * n * n {
+        if v.len() != 2 * n * n + 1 {
             continue;
         }
+        z = Some(v[2 * n * n]);
         let pq = Place::new(place.level, q);
         for j in 0..n {
             for i in 0..n {
@@ -567,7 +602,9 @@ fn smoothed_seeds(
     if filled.iter().any(|f| !f) {
         return None;
     }
-    smooth_grid(&mut grid, g, SEED_SWEEPS);
+    // Without a cross-section (it was found at every level before) the surface nodes stay.
+    let poly = z.and_then(|z| ctx.section(z).ok());
+    smooth_seed_grid(&mut grid, g, poly.as_deref(), &SeedParams::default());
     let half = r / 2;
     let seed_ranks = if r == 1 { 0..=0 } else { half - 1..=half };
     seed_ranks.contains(&place.z).then(|| {
@@ -576,6 +613,88 @@ fn smoothed_seeds(
             .map(|(i, j)| grid[(place.y * (n - 1) + j) * g + place.x * (n - 1) + i])
             .collect()
     })
+}
+
+/// [`smoothed_seeds`]' smoothing of the g × g grid `s`: with a cross-section `poly`, the
+/// boundary first equidistant between the grid corners ([`equidistant_sides`]), then
+/// `p.sweeps` times one interior sweep of [`smooth_grid`] and one pass of [`slide_boundary`];
+/// without one, [`smooth_grid`] with the boundary fixed.
+pub fn smooth_seed_grid(s: &mut [Point2], g: usize, poly: Option<&[Point2]>, p: &SeedParams) {
+    let Some(poly) = poly.filter(|_| g >= 3) else {
+        smooth_grid(s, g, p.sweeps);
+        return;
+    };
+    let ring = crate::fibers::fold::Ring::new(poly);
+    equidistant_sides(s, g, &ring);
+    for _ in 0..p.sweeps {
+        smooth_grid(s, g, 1);
+        slide_boundary(s, g, &ring, p);
+    }
+}
+
+/// The boundary nodes of the g × g grid `s` moved onto the cross-section `ring`, each side
+/// equidistant in arc length between its two grid corners (which stay where their nearest
+/// section points are). The grid runs counter-clockwise like the section.
+fn equidistant_sides(s: &mut [Point2], g: usize, ring: &crate::fibers::fold::Ring) {
+    let total = ring.perimeter();
+    let m = g - 1;
+    let corners = [(0, 0), (m, 0), (m, m), (0, m)];
+    let mut at: Vec<f64> = corners.iter().map(|&(i, j)| ring.position(s[j * g + i])).collect();
+    for c in 1..4 {
+        while at[c] < at[c - 1] {
+            at[c] += total;
+        }
+    }
+    for c in 0..4 {
+        let (a, e) = (at[c], if c == 3 { at[0] + total } else { at[c + 1] });
+        for q in 0..m {
+            let (i, j) = border::ring_node(g, c * m + q);
+            s[j * g + i] = ring.at(a + (e - a) * q as f64 / m as f64);
+        }
+    }
+}
+
+/// One sliding pass over the boundary nodes of the g × g grid `s` on the cross-section
+/// `ring` (grid corners stay): each moves along the section `p.blend` of the way to its
+/// target, a mix of the arc midpoint of its two ring neighbours (equal spacing) and the foot
+/// of its inner neighbour, the node one step into the grid (orthogonal grid lines), weighted
+/// by `p.orthogonality`; it stays strictly between its ring neighbours (a tenth of their
+/// distance away from each), so the boundary keeps its order.
+fn slide_boundary(s: &mut [Point2], g: usize, ring: &crate::fibers::fold::Ring, p: &SeedParams) {
+    let total = ring.perimeter();
+    let m = g - 1;
+    let len = 4 * m;
+    let node = |b: usize| {
+        let (i, j) = border::ring_node(g, b % len);
+        j * g + i
+    };
+    let inward = |b: usize| {
+        let (i, j) = border::ring_node(g, b);
+        let (i, j) = match b / m {
+            0 => (i, j + 1),
+            1 => (i - 1, j),
+            2 => (i, j - 1),
+            _ => (i + 1, j),
+        };
+        j * g + i
+    };
+    for b in (0..len).filter(|b| b % m != 0) {
+        // Arc positions relative to the previous ring node, counter-clockwise.
+        let base = ring.position(s[node(b + len - 1)]);
+        let rel = |q: Point2| (ring.position(q) - base).rem_euclid(total);
+        let (here, next) = (rel(s[node(b)]), rel(s[node(b + 1)]));
+        if !(here > 0.0 && here < next) {
+            continue;
+        }
+        let mut foot = rel(s[inward(b)]);
+        if foot > 0.5 * (next + total) {
+            foot -= total; // just behind the previous node
+        }
+        let w = p.orthogonality;
+        let target = w * foot + (1.0 - w) * 0.5 * next;
+        let t = (here + p.blend * (target - here)).clamp(0.1 * next, 0.9 * next);
+        s[node(b)] = ring.at(base + t);
+    }
 }
 
 /// Whether quad (qi, qj) of a g × g grid turns strictly with orientation `sign` at every corner.
@@ -712,6 +831,60 @@ fn trace_stage(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// With a cross-section, the seed smoothing puts the boundary nodes on it in order
+    /// between the fixed grid corners, evens out boundary nodes crowded on one side, and
+    /// folds no quad.
+    #[test]
+    fn seed_smoothing_slides_the_boundary_along_the_section() {
+        let g = 9;
+        let m = g - 1;
+        let circle: Vec<Point2> = (0..400)
+            .map(|k| {
+                let a = std::f64::consts::TAU * k as f64 / 400.0;
+                Point2::new(a.cos(), a.sin())
+            })
+            .collect();
+        // A square grid whose boundary nodes crowd towards the corners (squared spacing).
+        let grade = |t: f64| 0.5 - 0.5 * (std::f64::consts::PI * t).cos();
+        let mut s: Vec<Point2> = (0..g * g)
+            .map(|k| {
+                let (u, v) = (grade((k % g) as f64 / m as f64), grade((k / g) as f64 / m as f64));
+                Point2::new(1.4 * u - 0.7, 1.4 * v - 0.7)
+            })
+            .collect();
+        let corners: Vec<Point2> = [0, m, g * g - 1, m * g].iter().map(|&k| s[k]).collect();
+        smooth_seed_grid(&mut s, g, Some(&circle), &SeedParams::default());
+        let ring = crate::fibers::fold::Ring::new(&circle);
+        let arcs: Vec<f64> = (0..4 * m)
+            .map(|b| {
+                let (i, j) = border::ring_node(g, b);
+                let p = s[j * g + i];
+                assert!((p.coords.norm() - 1.0).abs() < 1e-3, "{b}: {p:?} off the circle");
+                ring.position(p)
+            })
+            .collect();
+        for (c, &k) in [0, m, g * g - 1, m * g].iter().enumerate() {
+            assert!((s[k] - ring.at(ring.position(corners[c]))).norm() < 1e-9, "corner {c} moved");
+        }
+        // Boundary spacing: in order and nearly even (the grid corners sit at 45°, so even
+        // spacing is 2π/32).
+        let gaps: Vec<f64> = (0..4 * m)
+            .map(|b| (arcs[(b + 1) % (4 * m)] - arcs[b]).rem_euclid(ring.perimeter()))
+            .collect();
+        let h = ring.perimeter() / (4 * m) as f64;
+        for (b, gap) in gaps.iter().enumerate() {
+            assert!((gap / h - 1.0).abs() < 0.1, "gap {b}: {gap} against {h}");
+        }
+        let q = crate::fibers::fold::check_level(
+            &s,
+            g,
+            g,
+            &crate::fibers::fold::FoldParams::default(),
+            None,
+        );
+        assert!(q.is_valid(), "{q:?}");
+    }
 
     /// The global seed smoothing keeps the boundary, evens out a graded interior and never
     /// folds a quad.
