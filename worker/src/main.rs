@@ -7,6 +7,7 @@
 
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
+use myomesh_proto::args::parse_vec3;
 use myomesh_proto::spec::{
     Domain, ElementOrder, FiberAlgorithm, FiberSpec, FlowBoundary, GradientSource, Integrator,
     JobSpec, MeshSpec, MultipleLoops, Triangulation,
@@ -94,9 +95,9 @@ enum Command {
         /// Streamline integrator: rk4 (default of the serial algorithm: fixed step --step
         /// everywhere, the reference),
         /// hybrid (RK4 at --step where a step meets an element face, the surface or an end
-        /// plane, error-controlled Dormand–Prince steps of several --step inside elements —
-        /// tracing ~10× faster, within 1.2 % of the element length of RK4's fibers on the
-        /// biceps), euler (the seed's), or rk45 (alias adaptive: Dormand–Prince 5(4) with steps
+        /// plane, error-controlled Dormand–Prince steps of several --step, at most three fiber
+        /// element lengths, inside elements — tracing ~10× faster, within 0.5 % of the element
+        /// length of RK4's fibers on the biceps), euler (the seed's), or rk45 (alias adaptive: Dormand–Prince 5(4) with steps
         /// that stop at element faces; more accurate across faces than RK4 at h = 0.01, so not
         /// RK4's fibers; the default of --algorithm parallel).
         #[arg(long, value_parser = parse_integrator)]
@@ -410,20 +411,9 @@ struct MeshArgs {
     timestamp: Option<i64>,
 }
 
+/// `BOTTOM:TOP` as the pipeline's `(bottom, top)`.
 fn parse_range(s: &str) -> Result<(f64, f64), String> {
-    let (a, b) =
-        s.split_once(':').ok_or_else(|| format!("{s:?}: expected BOTTOM:TOP, e.g. 40:260"))?;
-    let f =
-        |v: &str| v.trim().parse::<f64>().map_err(|_| format!("{v:?} in {s:?} is not a number"));
-    Ok((f(a)?, f(b)?))
-}
-
-fn parse_vec3(s: &str) -> Result<[f64; 3], String> {
-    let v: Vec<f64> = s
-        .split(',')
-        .map(|x| x.trim().parse::<f64>().map_err(|_| format!("{x:?} in {s:?} is not a number")))
-        .collect::<Result<_, _>>()?;
-    v.try_into().map_err(|_| format!("{s:?}: expected X,Y,Z"))
+    myomesh_proto::args::parse_range(s).map(|[a, b]| (a, b))
 }
 
 fn parse_algorithm(s: &str) -> Result<FiberAlgorithm, String> {
