@@ -45,12 +45,23 @@ impl Display {
         let state = Arc::new(Mutex::new(State { stage: None, printed: start, finished: None }));
         let stop = Arc::new(AtomicBool::new(false));
         let tty = std::io::stderr().is_terminal();
-        let ticker = (!quiet && HEARTBEAT_ON.load(Ordering::Relaxed)).then(|| {
-            let (state, stop) = (state.clone(), stop.clone());
-            std::thread::spawn(move || heartbeat(&state, &stop, start, tty))
-        });
+        let ticker =
+            (!quiet && HEARTBEAT_ON.load(Ordering::Relaxed) && !mpi_follower()).then(|| {
+                let (state, stop) = (state.clone(), stop.clone());
+                std::thread::spawn(move || heartbeat(&state, &stop, start, tty))
+            });
         Display { quiet, tty, start, state, stop, ticker }
     }
+}
+
+/// Whether this process is a rank other than 0 of an MPI launch (Open MPI's or a PMI
+/// launcher's rank variable): rank 0 prints the progress of all ranks, aggregated, and a
+/// heartbeat from each of 64 ranks would bury it (8 687 "working…" lines in a 64-rank run).
+fn mpi_follower() -> bool {
+    ["OMPI_COMM_WORLD_RANK", "PMIX_RANK", "PMI_RANK"]
+        .iter()
+        .find_map(|v| std::env::var(v).ok())
+        .is_some_and(|r| r.trim() != "0")
 }
 
 fn heartbeat(state: &Mutex<State>, stop: &AtomicBool, start: Instant, tty: bool) {
