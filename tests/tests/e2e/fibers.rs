@@ -29,9 +29,8 @@ fn run(n: usize, dir: &Scratch) -> FiberReport {
     let mut spec = JobSpec::new(data("biceps_full.stl").to_string_lossy());
     spec.mesh.improve = true;
     spec.output.timestamp = Some(1_700_000_000);
-    // A coarser step than the seed's 0.01 keeps the test fast; RK4 is accurate at 0.1 mm.
-    spec.fibers =
-        Some(FiberSpec { z_range: [72.0, 220.0], fibers: n, step: 0.1, ..FiberSpec::default() });
+    // The defaults: the hybrid integrator at the seed's step 0.01 (as fast as RK4 at 0.1 was).
+    spec.fibers = Some(FiberSpec { z_range: [72.0, 220.0], fibers: n, ..FiberSpec::default() });
     let out = job::run_fibers(&spec, Path::new("."), dir.path(), &Silent).unwrap();
     out.report
 }

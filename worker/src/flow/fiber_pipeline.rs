@@ -1067,7 +1067,7 @@ mod tests {
             element_length: 0.5,
             ..FiberSpec::default()
         };
-        assert_eq!(spec.integrator, Integrator::Rk4, "the default");
+        assert_eq!(spec.integrator, Integrator::Hybrid, "the default; the reference is RK4");
         let c = Candidate {
             label: "hybrid".into(),
             integrator: Integrator::Hybrid,
