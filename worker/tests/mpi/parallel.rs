@@ -10,13 +10,10 @@ use std::time::Instant;
 
 const BIN: &str = env!("CARGO_BIN_EXE_myomesh-worker");
 
-/// `../shared/data` relative to the workspace root, or `$MYOMESH_DATA`.
-fn data(name: &str) -> Option<PathBuf> {
-    let dir = std::env::var("MYOMESH_DATA")
-        .map(PathBuf::from)
-        .unwrap_or_else(|_| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data"));
-    let p = dir.join(name);
-    p.exists().then_some(p)
+/// `../shared/data` beside the workspace, or `$MYOMESH_DATA`; a missing file fails the test
+/// (it must not pass silently without its data).
+fn data(name: &str) -> PathBuf {
+    myomesh_proto::test_support::data_file(name)
 }
 
 /// A temporary directory removed on drop.
@@ -77,10 +74,7 @@ fn json_number(text: &str, key: &str) -> f64 {
 #[test]
 fn level_one_on_eight_ranks() {
     let _one_at_a_time = serial();
-    let Some(stl) = data("biceps_full.stl") else {
-        eprintln!("skipped: no biceps_full.stl");
-        return;
-    };
+    let stl = data("biceps_full.stl");
     if !require_mpirun() {
         return;
     }
@@ -143,7 +137,7 @@ fn level_one_on_eight_ranks() {
 #[test]
 fn failure_on_one_rank_ends_the_job_everywhere() {
     let _one_at_a_time = serial();
-    let Some(stl) = data("biceps_full.stl") else { return };
+    let stl = data("biceps_full.stl");
     if !require_mpirun() {
         return;
     }
@@ -167,7 +161,7 @@ fn failure_on_one_rank_ends_the_job_everywhere() {
 #[test]
 fn too_few_ranks_is_refused_on_every_rank() {
     let _one_at_a_time = serial();
-    let Some(stl) = data("biceps_full.stl") else { return };
+    let stl = data("biceps_full.stl");
     if !require_mpirun() {
         return;
     }
