@@ -104,7 +104,8 @@ pub struct JobArgs {
     /// Integration step in surface units (default 0.01).
     #[arg(long, help_heading = "Fibers")]
     pub step: Option<f64>,
-    /// Streamline integrator: rk4 (default), hybrid, euler or rk45.
+    /// Streamline integrator: hybrid (default: RK4 across element faces, error-controlled
+    /// Dormand–Prince inside elements), rk4 (the reference), euler or rk45.
     #[arg(long, help_heading = "Fibers", value_parser = parse_enum::<Integrator>)]
     pub integrator: Option<Integrator>,
     /// Finite elements of the flow problem: q1 or q2.
