@@ -365,7 +365,9 @@ impl Snapshot {
         Snapshot { out: out.to_path_buf(), entries, existed: out.exists(), missing_parents }
     }
 
-    /// Removes what the failed command wrote; returns the paths removed.
+    /// Removes what the failed command wrote; returns the paths removed, without the output
+    /// folder the command created itself (also removed, if empty): a job refused before any
+    /// work leaves only that folder, and "removed 1 partial output file" would be untrue.
     pub fn clean_up(&self, command: &str) -> Vec<PathBuf> {
         let mut removed = Vec::new();
         // Never sweep the working directory or one of its ancestors (`--out .`): other
@@ -410,8 +412,8 @@ impl Snapshot {
                 removed.push(p);
             }
         }
-        if !self.existed && self.out.is_dir() && std::fs::remove_dir(&self.out).is_ok() {
-            removed.push(self.out.clone());
+        if !self.existed && self.out.is_dir() {
+            let _ = std::fs::remove_dir(&self.out);
         }
         for d in &self.missing_parents {
             let _ = std::fs::remove_dir(d);
