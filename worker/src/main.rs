@@ -325,9 +325,9 @@ enum Command {
         /// Runs per workload (1 to 1000).
         #[arg(long, default_value_t = 10)]
         repeat: usize,
-        /// Also time the serial fiber job with N × N fibers on z 72…220 (the hybrid integrator
-        /// --repeat times, the default RK4 at h = 0.01 and rk45 once each) and compare each
-        /// integrator's fibers (and RK4's at h/4) with RK4's at h = 0.01.
+        /// Also time the serial fiber job with N × N fibers on z 72…220 (the hybrid integrator,
+        /// the default, --repeat times; the reference RK4 at h = 0.01 and rk45 once each) and
+        /// compare each integrator's fibers (and RK4's at h/4) with RK4's at h = 0.01.
         #[arg(long, value_name = "N")]
         fibers: Option<usize>,
         /// Also time the parallel algorithm at these levels ℓ (e.g. 1,2), on z 72…220: the
