@@ -14,6 +14,7 @@
 //! from the run's `quality.json`. A case that fails is a row with status `failed` and the
 //! last line of its log; the command then exits non-zero.
 
+use crate::study::{svg_start, xml};
 use serde_json::Value;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -351,18 +352,7 @@ pub fn svg(title: &str, results: &[CaseResult]) -> String {
         .max(1e-12)
         * 1.1;
     let x = |v: f64| left + (width - left - right) * v / max;
-    let mut s = String::new();
-    let _ = writeln!(
-        s,
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" font-family="sans-serif" font-size="12">"#
-    );
-    let _ = writeln!(s, r#"<rect width="100%" height="100%" fill="white"/>"#);
-    let _ = writeln!(
-        s,
-        r#"<text x="{}" y="22" text-anchor="middle" font-size="14">{}</text>"#,
-        width / 2.0,
-        xml(title)
-    );
+    let mut s = svg_start([width, height], 12, 22.0, title);
     for (k, r) in rows.iter().enumerate() {
         let y = top + bar * k as f64;
         let _ = writeln!(
@@ -430,10 +420,6 @@ pub fn svg(title: &str, results: &[CaseResult]) -> String {
     s
 }
 
-fn xml(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
-}
-
 /// Table 1.2: the rows of [`crate::toolbox::sizes::table`] with the byte counts and fiber
 /// counts of the real runs in `runs` (directories `l{ℓ}m{m}` of [`levels`]-style studies)
 /// where one exists, as CSV.
@@ -473,12 +459,11 @@ pub fn sizes_svg(rows: &[myomesh_proto::toolbox::SizesRow], runs: &[PathBuf]) ->
     let lmax = rows.iter().map(|r| (r.bytes_with_boundary as f64).log10()).fold(6.0, f64::max);
     let lmin = 5.0;
     let x = |b: u64| left + (width - left - 170.0) * ((b as f64).log10() - lmin) / (lmax - lmin);
-    let mut s = format!(
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" font-family="sans-serif" font-size="12">
-<rect width="100%" height="100%" fill="white"/>
-<text x="{}" y="22" text-anchor="middle" font-size="14">Table 1.2: fiber file size per (ℓ, m) (log scale; green: measured in a real run)</text>
-"#,
-        width / 2.0
+    let mut s = svg_start(
+        [width, height],
+        12,
+        22.0,
+        "Table 1.2: fiber file size per (ℓ, m) (log scale; green: measured in a real run)",
     );
     for (k, r) in rows.iter().enumerate() {
         let y = top + bar * k as f64;

@@ -201,16 +201,11 @@ pub fn svg(rows: &[StudyRow]) -> String {
         * 1.1;
     let tmax = rows.iter().map(|r| r.seconds).fold(0.0f64, f64::max).max(1e-9) * 1.1;
     let slot = (w - left - right) / rows.len() as f64;
-    let mut s = String::new();
-    let _ = writeln!(
-        s,
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" font-family="sans-serif" font-size="11">"#
-    );
-    let _ = writeln!(s, r#"<rect width="100%" height="100%" fill="white"/>"#);
-    let _ = writeln!(
-        s,
-        r#"<text x="{}" y="20" text-anchor="middle" font-size="14">Mesh quality (red, lower is better) and duration (yellow) per combination</text>"#,
-        w / 2.0
+    let mut s = svg_start(
+        [w, h],
+        11,
+        20.0,
+        "Mesh quality (red, lower is better) and duration (yellow) per combination",
     );
     let y0 = top + plot_h;
     let _ =
@@ -282,4 +277,23 @@ pub fn svg(rows: &[StudyRow]) -> String {
     }
     s.push_str("</svg>\n");
     s
+}
+
+/// The opening of a study plot: the `<svg>` element of `size` = [width, height] with the
+/// base font size, a white background and the centred `title` (escaped) at height `title_y`.
+pub(crate) fn svg_start(size: [f64; 2], font_size: u32, title_y: f64, title: &str) -> String {
+    let [w, h] = size;
+    format!(
+        "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{w}\" height=\"{h}\" \
+         font-family=\"sans-serif\" font-size=\"{font_size}\">\n\
+         <rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n\
+         <text x=\"{}\" y=\"{title_y}\" text-anchor=\"middle\" font-size=\"14\">{}</text>\n",
+        w / 2.0,
+        xml(title)
+    )
+}
+
+/// `s` with the XML special characters of text content escaped.
+pub(crate) fn xml(s: &str) -> String {
+    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
 }

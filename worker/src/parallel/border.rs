@@ -82,24 +82,9 @@ impl Border {
     /// Step 01: the midpoint between consecutive ring points inserted (n → 2n − 1 per face);
     /// `project(face, z, p)` moves new points of surface faces onto the surface.
     pub fn refined(&self, project: &mut dyn FnMut(usize, f64, Point2) -> Point2) -> Border {
-        let rings = self
-            .rings
-            .iter()
-            .zip(&self.z)
-            .map(|(ring, &z)| {
-                let len = ring.len();
-                let mut out = Vec::with_capacity(2 * len);
-                for b in 0..len {
-                    let (p, q) = (ring[b], ring[(b + 1) % len]);
-                    out.push(p);
-                    let mid = Point2::from((p.coords + q.coords) * 0.5);
-                    let face = segment_face(self.n, b);
-                    out.push(if self.surface[face] { project(face, z, mid) } else { mid });
-                }
-                out
-            })
-            .collect();
-        Border { n: 2 * self.n - 1, z: self.z.clone(), rings, surface: self.surface }
+        self.refined_between(&mut |face, z, p, q| {
+            project(face, z, Point2::from((p.coords + q.coords) * 0.5))
+        })
     }
 
     /// [`Border::refined`] with the new surface points computed from both neighbours:
