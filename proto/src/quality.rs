@@ -192,6 +192,12 @@ pub struct ParallelLevelReport {
     pub laplace_unknowns: usize,
     pub laplace_iterations: usize,
     pub laplace_residual: f64,
+    /// Whether the level's solve started from the previous level's potential interpolated onto
+    /// its nodes (the warm start), and the initial relative residual ‖r₀‖/‖b‖ of its CG.
+    #[serde(default)]
+    pub laplace_warm_start: bool,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub laplace_initial_residual: Option<f64>,
     /// Peak resident memory (VmHWM) at the end of the level, MiB: the largest of the level's
     /// ranks and their sum.
     #[serde(default, skip_serializing_if = "Option::is_none")]

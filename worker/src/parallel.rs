@@ -29,6 +29,7 @@ pub mod level;
 pub mod repair;
 pub mod solve;
 pub mod streams;
+pub mod warm;
 pub mod write;
 
 use crate::comm::{self, Comm};
@@ -53,6 +54,7 @@ pub(crate) mod tags {
     pub const SEEDS: u16 = 15;
     pub const BORDERS: u16 = 16;
     pub const SOLVE: u16 = 17;
+    pub const WARM: u16 = 18;
 }
 
 /// Where this rank's subdomain sits at one level.
@@ -219,6 +221,10 @@ pub struct LevelReport {
     pub laplace_unknowns: usize,
     pub laplace_iterations: usize,
     pub laplace_residual: f64,
+    /// Whether the solve started from the previous level's potential ([`warm`]), and its
+    /// initial relative residual ‖r₀‖/‖b‖ (NaN for the gathered solve).
+    pub laplace_warm_start: bool,
+    pub laplace_initial_residual: f64,
     /// Peak resident memory at the end of the level, MiB: [largest rank, sum over its ranks]
     /// (`None` where the system does not report it).
     pub peak_rss_mib: Option<[f64; 2]>,
@@ -274,13 +280,19 @@ pub fn run(
 
     let mut reports = Vec::new();
     let mut finals = None;
+    // This rank's potential of the previous level, the warm start of the next.
+    let mut field = None;
     for l in 0..=fspec.level {
         let active = comm.first(8usize.pow(l as u32));
         let mut children = None;
         if let (Some(sub), Some(b)) = (active.as_deref(), border.as_ref()) {
             let place = Place::new(l, sub.rank());
             let final_level = l == fspec.level;
-            let outcome = level::run_level(&ctx, sub, progress, place, b, final_level)?;
+            let parent_field = field.take();
+            let outcome =
+                level::run_level(&ctx, sub, progress, place, b, parent_field.as_ref(), final_level)?;
+            drop(parent_field);
+            field = outcome.field;
             reports.push(outcome.report);
             warnings.extend(outcome.warnings);
             if final_level {

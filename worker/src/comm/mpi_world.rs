@@ -42,15 +42,31 @@ const SYNC_TAG: i32 = 1 << 17;
 
 impl MpiComm {
     /// Waits until a message from `from` with tag `t` is there, sleeping between probes
-    /// (50 µs doubling to 1 ms) instead of spinning: with more ranks than cores (8 or 64 ranks
-    /// on 2 cores) Open MPI's busy-waiting ranks would take the CPU from the ones working.
+    /// (50 µs doubling to [`MpiComm::max_pause`]) instead of spinning: with more ranks than
+    /// cores (8 or 64 ranks on 2 cores) Open MPI's busy-waiting ranks would take the CPU from
+    /// the ones working.
     fn wait_for(&self, from: usize, t: i32) {
         let p = self.comm.process_at_rank(from as i32);
         let mut pause = std::time::Duration::from_micros(50);
+        let max = self.max_pause();
         while p.immediate_probe_with_tag(t).is_none() {
             std::thread::sleep(pause);
-            pause = (pause * 2).min(std::time::Duration::from_millis(1));
+            pause = (pause * 2).min(max);
         }
+    }
+
+    /// The longest sleep between two probes: 1 ms, and 1 ms per 8 ranks per core beyond
+    /// that (4 ms for 64 ranks on 2 cores), since every waiting rank's probe takes a core
+    /// from a working one; `MYOMESH_POLL_MAX_US` overrides it.
+    fn max_pause(&self) -> std::time::Duration {
+        static CORES: std::sync::OnceLock<(usize, Option<u64>)> = std::sync::OnceLock::new();
+        let (cores, set) = *CORES.get_or_init(|| {
+            let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+            let set = std::env::var("MYOMESH_POLL_MAX_US").ok().and_then(|v| v.parse().ok());
+            (cores, set)
+        });
+        let us = set.unwrap_or(1000 * (self.size() / (8 * cores)).max(1) as u64);
+        std::time::Duration::from_micros(us.max(1))
     }
 
     /// A barrier that sleeps while it waits (see [`MpiComm::wait_for`]): every rank reports
@@ -172,6 +188,7 @@ impl Comm for MpiComm {
                 })
                 .collect();
             // Asleep as in `wait_for`: MPI_Wait would spin until the receivers took the data.
+            let max = self.max_pause();
             for mut r in requests {
                 let mut pause = std::time::Duration::from_micros(20);
                 loop {
@@ -180,7 +197,7 @@ impl Comm for MpiComm {
                         Err(again) => r = again,
                     }
                     std::thread::sleep(pause);
-                    pause = (pause * 2).min(std::time::Duration::from_millis(1));
+                    pause = (pause * 2).min(max);
                 }
             }
             received

@@ -7,6 +7,7 @@ use super::border::{self, Border};
 use super::repair;
 use super::solve;
 use super::streams::{self, Local};
+use super::warm;
 use super::{Context, Counts, LevelReport, Place, checkpoint, tags};
 use crate::boundary::{self, BoundaryParams, BoundaryRing};
 use crate::comm::{Comm, ReduceOp, bytes_to_f64s, f64s_to_bytes};
@@ -64,6 +65,9 @@ pub struct LevelOutcome {
     pub grid: FiberGrid,
     /// The refined border the level meshed.
     pub border: Border,
+    /// The subdomain's potential with ghost layers (inner levels, distributed solve): the
+    /// next level's warm start.
+    pub field: Option<Local>,
 }
 
 /// Runs level `place.level` on the ranks of `comm` (8^level ranks).
@@ -73,6 +77,7 @@ pub fn run_level(
     progress: &dyn Progress,
     place: Place,
     parent: &Border,
+    parent_field: Option<&Local>,
     final_level: bool,
 ) -> Result<LevelOutcome, JobError> {
     let lv = Some(place.level);
@@ -103,6 +108,8 @@ pub fn run_level(
     if root {
         progress.report(Stage::Laplace, 0, 1);
     }
+    let mut warm_started = false;
+    let mut initial_residual = f64::NAN;
     let (local, info) = if solve::gathered() {
         let global = gather_mesh(comm, place, &sub);
         let solved = match &global {
@@ -125,8 +132,18 @@ pub fn run_level(
     } else {
         let setup = solve_setup(ctx, comm, place, &sub)
             .and_then(|s| ctx.injected(place.rank, place.level, "laplace").map(|_| s));
-        let solver = checkpoint(comm, progress, lv, "laplace", setup)?;
+        let mut solver = checkpoint(comm, progress, lv, "laplace", setup)?;
+        if place.level > 0 && warm::enabled() {
+            let t = Instant::now();
+            let m = solver.mesh();
+            let guess = warm::from_parent(comm, place.level, parent_field, &m.nodes, m.nx, m.ny);
+            warm_started = solver.warm_start(comm, guess.as_deref());
+            if std::env::var_os("MYOMESH_SOLVE_LOG").is_some() {
+                eprintln!("warm start rank {}: {:.3} s", place.rank, t.elapsed().as_secs_f64());
+            }
+        }
         let solved = solver.solve(comm);
+        initial_residual = solver.initial_residual();
         let (values, info) = checkpoint(comm, progress, lv, "laplace", solved)?;
         if root {
             progress.report(Stage::Laplace, 1, 1);
@@ -182,12 +199,15 @@ pub fn run_level(
             laplace_unknowns: info.unknowns,
             laplace_iterations: info.iterations,
             laplace_residual: info.residual,
+            laplace_warm_start: warm_started,
+            laplace_initial_residual: initial_residual,
             peak_rss_mib,
         },
         warnings,
         children,
         grid,
         border,
+        field: (!final_level && !solve::gathered()).then_some(local),
     })
 }
 

@@ -30,8 +30,10 @@
 //!   iteration, which also carries the coarse residual, so the coarse problem is solved once,
 //!   on rank 0 ([`LevelSolver::solve`]). The stopping test ‖r‖ ≤ rel_tol·‖b‖ is the serial
 //!   solver's.
-//! * **Warm start**: p linear in z between the bottom and top faces (for Neumann the flux 1/A
-//!   through a prism), a close guess for a muscle-shaped domain.
+//! * **Initial guess**: p linear in z between the bottom and top faces (for Neumann the flux 1/A
+//!   through a prism), a close guess for a muscle-shaped domain; at levels ℓ ≥ 1 the warm start
+//!   from the previous level's potential replaces it ([`LevelSolver::warm_start`],
+//!   [`super::warm`]).
 //! * **Ghost layers**: every rank receives the positions and values of its block grown by the
 //!   ghost width from the ranks holding them.
 
@@ -64,9 +66,12 @@ pub struct SolveParams {
     /// coarse grid (one-level Schwarz, whose iterations grow with R).
     pub coarse_elements: usize,
     /// The coarse grid has at most this many times the nodes of one rank's block (the stride
-    /// grows until it fits), so its redundant solve on every rank costs about one local
-    /// V-cycle. Default 1. On the biceps, ℓ = 1 (8 ranks): 85 iterations without a coarse
-    /// grid, 51/55/38 with 2/4/8 coarse elements per subdomain, 24 with the full fine grid.
+    /// grows until it fits); rank 0 solves it while the others wait. Default 8: at ℓ = 2 the
+    /// stride stays 2 (with 1 it grew to 4, whose coarse mesh of every 4th node has inverted
+    /// elements on the biceps, so the solve ran without a coarse grid: 185 iterations, 90
+    /// with stride 2), at ℓ = 1 it is 2 either way. On the biceps, ℓ = 1 (8 ranks): 85
+    /// iterations without a coarse grid, 51/55/38 with 2/4/8 coarse elements per subdomain,
+    /// 24 with the full fine grid.
     pub coarse_size: f64,
     /// Scale each local correction by D_s = m^(−½) on both sides (m: how many overlapping
     /// blocks hold the node), so the overlapping corrections average instead of adding up:
@@ -80,7 +85,7 @@ impl Default for SolveParams {
             laplace: LaplaceParams::default(),
             overlap: [0.125, 0.02],
             coarse_elements: 8,
-            coarse_size: 1.0,
+            coarse_size: 8.0,
             weighted: true,
         }
     }
@@ -268,6 +273,8 @@ pub struct LevelSolver {
     x0: Vec<f64>,
     areas: [f64; 2],
     setup_seconds: f64,
+    /// ‖r₀‖/‖b‖ of the last solve (NaN before it).
+    initial_residual: std::cell::Cell<f64>,
 }
 
 /// Assembles rank `comm.rank()`'s part: `own` is its block of the refined level mesh (the
@@ -320,10 +327,18 @@ pub fn setup(
             .collect(),
     };
     let load = interface.scatter_add(comm, &partial);
-    let coarse = coarse_mesh.map(|(m, stride)| {
+    let coarse = coarse_mesh.map(|(m, stride, dims)| {
         let fixed = coarse_fixed(boundary);
-        let vcycle = if me == 0 { BlockVCycle::new(&m, fixed, lp).ok() } else { None };
-        let dims = [m.nx, m.ny, m.nz];
+        let vcycle = m.and_then(|m| match BlockVCycle::new(&m, fixed, lp) {
+            Ok(v) => Some(v),
+            Err(e) => {
+                eprintln!(
+                    "warning: level {} Laplace solve without its coarse grid (stride {stride:?}): {e}",
+                    layout.level
+                );
+                None
+            }
+        });
         Coarse { stride, dims, vcycle, fixed: fixed.mask(dims) }
     });
     // From here on, failures are local.
@@ -406,19 +421,25 @@ pub fn setup(
         x0,
         areas,
         setup_seconds: start.elapsed().as_secs_f64(),
+        initial_residual: std::cell::Cell::new(f64::NAN),
     })
 }
 
 /// `params` with `MYOMESH_SOLVE_PARAMS=OVERLAP_XY,OVERLAP_Z,COARSE_ELEMENTS,COARSE_SIZE`
+/// and optionally `,SWEEPS,REL_TOL` (Gauss–Seidel sweeps of the V-cycles, CG tolerance)
 /// applied (for measuring other settings without a rebuild; every rank must see the same).
 fn with_env_overrides(params: &SolveParams) -> SolveParams {
     let mut p = params.clone();
     let Ok(v) = std::env::var("MYOMESH_SOLVE_PARAMS") else { return p };
     let f: Vec<f64> = v.split(',').filter_map(|x| x.trim().parse().ok()).collect();
-    if let [a, b, c, d] = f[..] {
+    if let [a, b, c, d, ..] = f[..] {
         p.overlap = [a, b];
         p.coarse_elements = c as usize;
         p.coarse_size = d;
+    }
+    if let [_, _, _, _, sweeps, tol] = f[..] {
+        p.laplace.smoothing_sweeps = sweeps as usize;
+        p.laplace.solver.rel_tol = tol;
     }
     p
 }
@@ -433,15 +454,16 @@ fn coarse_fixed(boundary: Boundary) -> FixedFaces {
     }
 }
 
-/// The coarse mesh (every c-th global node) on every rank, from every rank's own nodes, and the
-/// strides; `None` without a coarse grid. Collective.
+/// The coarse grid (every c-th global node): its strides and node dimensions on every rank,
+/// the mesh on rank 0 only (which solves the coarse problem), from every rank's own nodes;
+/// `None` without a coarse grid. Collective.
 fn coarse_grid(
     comm: &dyn Comm,
     layout: &Layout,
     own_box: &Box3,
     flat: &[f64],
     params: &SolveParams,
-) -> Option<(HexMesh, [usize; 3])> {
+) -> Option<(Option<HexMesh>, [usize; 3], [usize; 3])> {
     let per_subdomain = params.coarse_elements;
     // One subdomain: its V-cycle already is the serial solver's whole hierarchy.
     if per_subdomain == 0 || layout.r() == 1 {
@@ -459,8 +481,10 @@ fn coarse_grid(
         })?;
     let stride = [c, c, cz];
     let cd: [usize; 3] = std::array::from_fn(|d| (g[d] - 1) / stride[d] + 1);
-    let sub: Box3 =
-        std::array::from_fn(|d| [own_box[d][0].div_ceil(stride[d]), own_box[d][1] / stride[d]]);
+    let sub_of = |b: &Box3| -> Box3 {
+        std::array::from_fn(|d| [b[d][0].div_ceil(stride[d]), b[d][1] / stride[d]])
+    };
+    let sub = sub_of(own_box);
     let mut mine = Vec::with_capacity(count(&sub) * 3);
     let sub_fine: Box3 = std::array::from_fn(|d| sub[d].map(|v| v * stride[d]));
     for_nodes(own_box, &sub_fine, |l, [i, j, k]| {
@@ -468,21 +492,25 @@ fn coarse_grid(
             mine.extend_from_slice(&flat[3 * l..3 * l + 3]);
         }
     });
-    let all = comm.all_gather(&f64s_to_bytes(&mine));
+    // To rank 0 only: the other ranks need the grid's shape, not its nodes.
+    if comm.rank() != 0 {
+        comm.exchange(tags::SOLVE + 2000, &[(0, f64s_to_bytes(&mine))], &[]);
+        return Some((None, stride, cd));
+    }
+    let from: Vec<usize> = (1..comm.size()).collect();
+    let mut all = vec![f64s_to_bytes(&mine)];
+    all.extend(comm.exchange(tags::SOLVE + 2000, &[], &from));
     let full: Box3 = std::array::from_fn(|d| [0, cd[d] - 1]);
     let mut nodes = vec![Point3::origin(); count(&full)];
     for (q, bytes) in all.iter().enumerate() {
-        let ob = layout.own(q);
-        let sb: Box3 =
-            std::array::from_fn(|d| [ob[d][0].div_ceil(stride[d]), ob[d][1] / stride[d]]);
         let v = bytes_to_f64s(bytes);
         let mut s = 0;
-        for_nodes(&full, &sb, |l, _| {
+        for_nodes(&full, &sub_of(&layout.own(q)), |l, _| {
             nodes[l] = Point3::new(v[s], v[s + 1], v[s + 2]);
             s += 3;
         });
     }
-    Some((HexMesh { nx: cd[0], ny: cd[1], nz: cd[2], nodes }, stride))
+    Some((Some(HexMesh { nx: cd[0], ny: cd[1], nz: cd[2], nodes }), stride, cd))
 }
 
 /// α and β of a Chronopoulos–Gear CG iteration from γ = (r, u), δ = (A·u, u) and the
@@ -571,6 +599,40 @@ fn weights(f: usize, c: usize, last: usize) -> [(usize, f64); 2] {
 }
 
 impl LevelSolver {
+    /// Replaces the initial guess at the free nodes by `guess` (one value per node of the own
+    /// block, consistent across the copies; NaN where there is none, and the linear guess
+    /// stays there). For Neumann it is shifted to 0 at the pinned node, the solution's gauge.
+    /// Returns whether every rank had a guess. Collective.
+    pub fn warm_start(&mut self, comm: &dyn Comm, guess: Option<&[f64]>) -> bool {
+        let guess = guess.filter(|g| g.len() == self.x0.len());
+        let mut flags = [if guess.is_some() { 1.0 } else { 0.0 }, 0.0];
+        if self.params.laplace.boundary == Boundary::Neumann && comm.rank() == 0 {
+            // The pin is global node (0, 0, 0), the first node of rank 0's block.
+            let pin = guess.map_or(0.0, |g| g[0]);
+            flags[1] = if pin.is_finite() { pin } else { 0.0 };
+        }
+        let mut all = [flags[0]];
+        comm.all_reduce(&mut all, ReduceOp::Min);
+        let mut shift = [flags[1]];
+        comm.all_reduce(&mut shift, ReduceOp::Sum);
+        if let Some(g) = guess {
+            for ((x, &v), &f) in self.x0.iter_mut().zip(g).zip(&self.fixed) {
+                if !f && v.is_finite() {
+                    *x = v - shift[0];
+                }
+            }
+        }
+        // The copies of an interface node were interpolated separately: the lowest rank's
+        // value for all, or CG would carry their difference to the end.
+        self.x0 = self.interface.gather(comm, &self.x0, 1);
+        all[0] == 1.0
+    }
+
+    /// ‖r₀‖/‖b‖ of the last solve: how close the initial guess was.
+    pub fn initial_residual(&self) -> f64 {
+        self.initial_residual.get()
+    }
+
     /// Σ over owned nodes of a·b, this rank's part.
     fn local_dot(&self, a: &[f64], b: &[f64]) -> f64 {
         a.iter().zip(b).zip(&self.owned).filter(|(_, o)| **o).map(|((x, y), _)| x * y).sum()
@@ -760,6 +822,9 @@ impl LevelSolver {
                 out
             });
             let (r_norm, gamma, delta) = (got[0].sqrt(), got[1], got[2]);
+            if iterations == 0 {
+                self.initial_residual.set(r_norm / scale);
+            }
             if r_norm <= target {
                 break r_norm;
             }
