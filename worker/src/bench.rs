@@ -410,6 +410,18 @@ pub fn parallel(
                     rss.join(", ")
                 ));
             }
+            let its: Vec<String> = q["levels"]
+                .as_array()
+                .into_iter()
+                .flatten()
+                .map(|l| {
+                    let warm = if l["laplace_warm_start"].as_bool() == Some(true) { " warm" } else { "" };
+                    format!("level {} {}{warm}", l["level"], l["laplace_iterations"])
+                })
+                .collect();
+            if !its.is_empty() {
+                note.push_str(&format!("; Laplace iterations: {}", its.join(", ")));
+            }
         }
         let row = |name: String, mut t: Vec<f64>, note: String| {
             t.sort_by(f64::total_cmp);

@@ -73,6 +73,14 @@ pub struct SolveParams {
     /// iterations without a coarse grid, 51/55/38 with 2/4/8 coarse elements per subdomain,
     /// 24 with the full fine grid.
     pub coarse_size: f64,
+    /// Gauss–Seidel sweeps before and after each coarse correction in the local and coarse
+    /// V-cycles (the serial solver's `smoothing_sweeps`, whose default is 1). Default 2: on
+    /// the biceps ℓ = 1 29 iterations instead of 36, ℓ = 2 39 instead of 92, at less than 1.5
+    /// times the cost of a V-cycle.
+    pub sweeps: usize,
+    /// V-cycles per coarse solve (a stationary iteration, symmetric positive definite for any
+    /// count). Default 1.
+    pub coarse_cycles: usize,
     /// Scale each local correction by D_s = m^(−½) on both sides (m: how many overlapping
     /// blocks hold the node), so the overlapping corrections average instead of adding up:
     /// Σ_s R_sᵀ D_s V_s D_s R_s stays symmetric positive definite. Default on.
@@ -86,6 +94,8 @@ impl Default for SolveParams {
             overlap: [0.125, 0.02],
             coarse_elements: 8,
             coarse_size: 8.0,
+            coarse_cycles: 1,
+            sweeps: 2,
             weighted: true,
         }
     }
@@ -304,7 +314,7 @@ pub fn setup(
     let mut zr = [bottom, -top];
     comm.all_reduce(&mut zr, ReduceOp::Min);
     let (zb, zt) = (zr[0], -zr[1]);
-    let lp = &params.laplace;
+    let lp = &LaplaceParams { smoothing_sweeps: params.sweeps, ..params.laplace.clone() };
     let boundary = lp.boundary;
     let element = lp.element;
 
@@ -426,7 +436,8 @@ pub fn setup(
 }
 
 /// `params` with `MYOMESH_SOLVE_PARAMS=OVERLAP_XY,OVERLAP_Z,COARSE_ELEMENTS,COARSE_SIZE`
-/// and optionally `,SWEEPS,REL_TOL` (Gauss–Seidel sweeps of the V-cycles, CG tolerance)
+/// and optionally `,SWEEPS,REL_TOL[,COARSE_CYCLES]` (Gauss–Seidel sweeps of the V-cycles, CG
+/// tolerance, V-cycles per coarse solve)
 /// applied (for measuring other settings without a rebuild; every rank must see the same).
 fn with_env_overrides(params: &SolveParams) -> SolveParams {
     let mut p = params.clone();
@@ -437,9 +448,12 @@ fn with_env_overrides(params: &SolveParams) -> SolveParams {
         p.coarse_elements = c as usize;
         p.coarse_size = d;
     }
-    if let [_, _, _, _, sweeps, tol] = f[..] {
-        p.laplace.smoothing_sweeps = sweeps as usize;
+    if let [_, _, _, _, sweeps, tol, ..] = f[..] {
+        p.sweeps = sweeps as usize;
         p.laplace.solver.rel_tol = tol;
+    }
+    if let [_, _, _, _, _, _, cycles] = f[..] {
+        p.coarse_cycles = cycles as usize;
     }
     p
 }
@@ -753,7 +767,7 @@ impl LevelSolver {
                     *x = 0.0;
                 }
             }
-            v.apply(&rc, &mut xc);
+            v.apply_cycles(&rc, &mut xc, self.params.coarse_cycles);
             clock.add(Clock::COARSE, t);
         }
         xc

@@ -87,7 +87,9 @@ impl BlockVCycle {
         fixed: FixedFaces,
         params: &LaplaceParams,
     ) -> Result<BlockVCycle, LaplaceError> {
-        let mut st = Stencil::assemble_q1(mesh).map_err(|e| LaplaceError::InvertedElement {
+        // Tolerant of folds: the V-cycle only preconditions (the block's operator is assembled
+        // strictly), and the coarse grid of the distributed solve can fold.
+        let mut st = Stencil::assemble_q1_with(mesh, true).map_err(|e| LaplaceError::InvertedElement {
             element: Element::Q1,
             index: e.element,
             det: e.det,
@@ -107,6 +109,25 @@ impl BlockVCycle {
     /// z = V·r (`r` should be zero at the fixed nodes; z is then zero there too).
     pub fn apply(&self, r: &[f64], z: &mut [f64]) {
         self.0.apply(r, z);
+    }
+
+    /// z = M_k·r: `k` V-cycles as a stationary iteration from zero, z ← z + V·(r − A·z)
+    /// (k ≤ 1: one V-cycle). Symmetric positive definite like V itself (M_k = Σ_{i<k}
+    /// (I − V·A)^i·V), and closer to A⁻¹.
+    pub fn apply_cycles(&self, r: &[f64], z: &mut [f64], k: usize) {
+        self.0.apply(r, z);
+        let mut res = vec![0.0; r.len()];
+        let mut dz = vec![0.0; r.len()];
+        for _ in 1..k {
+            self.0.fine().apply(z, &mut res);
+            for (q, b) in res.iter_mut().zip(r) {
+                *q = b - *q;
+            }
+            self.0.apply(&res, &mut dz);
+            for (x, d) in z.iter_mut().zip(&dz) {
+                *x += d;
+            }
+        }
     }
 
     /// Multigrid levels.

@@ -4,10 +4,12 @@
 //!
 //! * Hierarchy: each direction with an even number of elements (n − 1 even, n ≥ 3 nodes) is
 //!   coarsened by 2, the others are kept (semi-coarsening); coarsening stops when no direction
-//!   can be coarsened, at `max_levels`, at `coarsest_unknowns`, or when a coarse element
-//!   would be inverted.
+//!   can be coarsened, at `max_levels` or at `coarsest_unknowns`.
 //! * Coarse operators by **rediscretization**: level l+1 is the Q1 stiffness matrix of the
-//!   mesh made of every second node of level l. This costs one Q1 assembly per level (cheaper
+//!   mesh made of every second node of level l. Where that mesh folds (every second node of
+//!   a strongly curved fine mesh; on the biceps at ℓ = 2), its inverted Gauss points count with
+//!   |det J| (still positive semidefinite) instead of ending the hierarchy there: a
+//!   hierarchy cut short left a large coarsest grid to 30 Gauss–Seidel sweeps, slow and weak. This costs one Q1 assembly per level (cheaper
 //!   than the Galerkin triple product RAP) and is as good a preconditioner for the smooth
 //!   geometries we mesh; CG absorbs the difference from the Galerkin operator.
 //! * Transfer: trilinear prolongation P in index space and restriction R = Pᵀ, both masked
@@ -117,7 +119,7 @@ impl Multigrid {
                 break;
             }
             let coarse = subsample(&mesh, coarsen);
-            let Ok(mut st) = Stencil::assemble_q1(&coarse) else { break };
+            let Ok(mut st) = Stencil::assemble_q1_with(&coarse, true) else { break };
             let fixed = set.mask(st.dims);
             st.bake_fixed(&fixed);
             if let Some(last) = levels.last_mut() {

@@ -186,6 +186,19 @@ impl Rule {
 /// weak Laplacian ∫ ∇p·∇v [seed Eq. 1.8]. Units: length (for ξ-independent p). Returns the
 /// offending det J if it is not positive (or not finite) at a Gauss point.
 pub(super) fn stiffness(rule: &Rule, xs: &[Point3], k: &mut [f64]) -> Result<(), f64> {
+    stiffness_with(rule, xs, k, false)
+}
+
+/// [`stiffness`], or with `tolerant` for elements inverted at some Gauss points: those count
+/// with |det J| (J⁻¹J⁻ᵀ is positive definite whatever the sign of det J, so K_e stays positive
+/// semidefinite), singular ones not at all. For the coarse operators of the multigrid
+/// preconditioner, where a mesh of every second node of a strongly curved fine mesh can fold.
+pub(super) fn stiffness_with(
+    rule: &Rule,
+    xs: &[Point3],
+    k: &mut [f64],
+    tolerant: bool,
+) -> Result<(), f64> {
     let nl = rule.nloc;
     k[..nl * nl].fill(0.0);
     let mut g = [[0.0; 3]; MAX_LOCAL];
@@ -193,12 +206,17 @@ pub(super) fn stiffness(rule: &Rule, xs: &[Point3], k: &mut [f64]) -> Result<(),
         let j = jacobian(xs, &dn[..nl]);
         let (det, inv) = invert(&j);
         if !(det > 0.0 && det.is_finite()) {
-            return Err(det);
+            if !tolerant {
+                return Err(det);
+            }
+            if !(det != 0.0 && det.is_finite() && inv.iter().flatten().all(|v| v.is_finite())) {
+                continue;
+            }
         }
         for a in 0..nl {
             g[a] = phys_grad(&inv, &dn[a]);
         }
-        let s = w * det;
+        let s = w * det.abs();
         for a in 0..nl {
             let ga = g[a];
             for b in a..nl {

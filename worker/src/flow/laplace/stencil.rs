@@ -35,6 +35,12 @@ pub(super) struct Inverted {
 impl Stencil {
     /// Assembles the Q1 stiffness matrix K = Σ_e K_e [seed Eq. 1.8] with 2³ Gauss points.
     pub fn assemble_q1(mesh: &HexMesh) -> Result<Stencil, Inverted> {
+        Self::assemble_q1_with(mesh, false)
+    }
+
+    /// [`Stencil::assemble_q1`]; with `tolerant`, inverted Gauss points count with |det J|
+    /// ([`shape::stiffness_with`]) instead of failing: for multigrid coarse levels.
+    pub fn assemble_q1_with(mesh: &HexMesh, tolerant: bool) -> Result<Stencil, Inverted> {
         let rule = Rule::stiffness(1);
         let mut st =
             Stencil { dims: [mesh.nx, mesh.ny, mesh.nz], a: vec![[0.0; 27]; mesh.nodes.len()] };
@@ -45,7 +51,7 @@ impl Stencil {
             for ej in 0..mesh.ny - 1 {
                 for ei in 0..mesh.nx - 1 {
                     shape::gather(mesh, 1, [ei, ej, ek], &mut idx, &mut xs);
-                    shape::stiffness(&rule, &xs[..8], &mut k)
+                    shape::stiffness_with(&rule, &xs[..8], &mut k, tolerant)
                         .map_err(|det| Inverted { element: (ei, ej, ek), det })?;
                     for a in 0..8 {
                         let row = &mut st.a[idx[a]];
