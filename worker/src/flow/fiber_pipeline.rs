@@ -532,8 +532,9 @@ fn cross_sections(
 }
 
 /// Moves interior fiber points that lie outside the level's cross-section onto it; returns
-/// how many moved.
-fn contain(sections: &[Vec<Point2>], grid: &mut FiberGrid) -> usize {
+/// how many moved. `sections[k]` is the cross-section at level k (also used by the parallel
+/// pipeline's last step).
+pub(crate) fn contain(sections: &[Vec<Point2>], grid: &mut FiberGrid) -> usize {
     let (nx, ny) = (grid.nx, grid.ny);
     let levels = par_levels(sections.len().min(grid.n_points), |k| {
         let ring = &sections[k];
@@ -984,7 +985,7 @@ fn respace_line(level: &mut [Point2], nodes: &[usize]) {
 /// Checks every level of `grid` for folded and degenerate quads and untangles them
 /// ([`fibers::fold::untangle_level`]; surface fibers slide along the level's cross-section).
 /// Returns the number of fiber points moved.
-fn untangle(sections: &[Vec<Point2>], grid: &mut FiberGrid) -> usize {
+pub(crate) fn untangle(sections: &[Vec<Point2>], grid: &mut FiberGrid) -> usize {
     let (nx, ny, np) = (grid.nx, grid.ny, grid.n_points);
     let params = fibers::fold::FoldParams::default();
     let levels = par_levels(sections.len().min(np), |k| {

@@ -70,6 +70,8 @@ fn fill_surface(
     grid: &mut FiberGrid,
     zs: &[f64],
     final_level: bool,
+    start: usize,
+    start_corners: [Option<Point2>; 4],
 ) -> Result<(), String> {
     let n = b.n;
     let m = n - 1;
@@ -83,14 +85,43 @@ fn fill_surface(
         _ => (0, m - q),
     };
     let surface_face = |f: usize| b.surface[faces[f]];
-    let mut lines: Vec<Vec<Point3>> = vec![Vec::new(); n * n];
-    for (s, &z) in zs.iter().enumerate() {
-        if !(0..4).any(surface_face) {
-            break;
-        }
+    if !(0..4).any(surface_face) {
+        return Ok(());
+    }
+    let muscle_corner = |c: usize| surface_face((c + 3) % 4) && surface_face(c);
+    let ns = zs.len();
+    let start = start.min(ns - 1);
+    // From the seed level outwards, as the streamlines were traced: a muscle corner follows
+    // its position one level nearer the seed (see `follow`).
+    let order: Vec<usize> = (start..ns).chain((0..start).rev()).collect();
+    let mut levels: Vec<Vec<Option<Vec<Point2>>>> = vec![Vec::new(); ns];
+    let mut placed: Vec<Option<[Point2; 4]>> = vec![None; ns];
+    for &s in &order {
+        let z = zs[s];
         let poly = ctx.section(z)?;
         let mut pts: Vec<Point2> =
             corners.iter().map(|&c| end_point(b, grid, &poly, c, s)).collect();
+        let near = if s >= start { s.checked_sub(1) } else { Some(s + 1) };
+        let prev =
+            near.filter(|_| s != start).and_then(|q| placed[q].map(|p| (p, (zs[q] - z).abs())));
+        let ring = crate::fibers::fold::Ring::new(&poly);
+        let mut window = [None; 4];
+        if s == start {
+            // Where the slab nearer the seed handed its seam over, its corners carry on here.
+            for c in (0..4).filter(|&c| muscle_corner(c)) {
+                if let Some(p) = start_corners[c] {
+                    pts[c] = ring.at(ring.position(p));
+                    window[c] = Some((ring.position(pts[c]), 0.0));
+                }
+            }
+        }
+        if let Some((p, dz)) = prev {
+            for c in (0..4).filter(|&c| muscle_corner(c)) {
+                let (at, reach) = follow(&ring, p[c], pts[c], dz);
+                pts[c] = at;
+                window[c] = Some((ring.position(at), reach));
+            }
+        }
         let sections = |pts: &[Point2]| -> Vec<Option<Vec<Point2>>> {
             (0..4)
                 .map(|f| {
@@ -116,7 +147,15 @@ fn fill_surface(
                 continue;
             }
             let mut best = (here, pts[c]);
-            for &v in poly.iter().filter(|v| (*v - pts[c]).norm() <= reach) {
+            let total = ring.perimeter();
+            let in_window = |v: Point2| match window[c] {
+                Some((a, w)) => {
+                    let d = (ring.position(v) - a).rem_euclid(total);
+                    d.min(total - d) <= w
+                }
+                None => true,
+            };
+            for &v in poly.iter().filter(|v| (**v - pts[c]).norm() <= reach && in_window(**v)) {
                 let mut trial = pts.clone();
                 trial[c] = v;
                 let t = turn(&sections(&trial), v).0;
@@ -136,13 +175,18 @@ fn fill_surface(
                 }
             }
         }
+        placed[s] = Some([pts[0], pts[1], pts[2], pts[3]]);
+        levels[s] = secs;
+    }
+    let mut lines: Vec<Vec<Point3>> = vec![Vec::new(); n * n];
+    for (s, secs) in levels.iter().enumerate() {
         for (f, sec) in secs.iter().enumerate() {
             let Some(sec) = sec else { continue };
             for (q, p) in sec.iter().enumerate() {
                 let (i, j) = node(f, q);
                 let line = &mut lines[j * n + i];
                 if line.len() == s {
-                    line.push(Point3::new(p.x, p.y, z));
+                    line.push(Point3::new(p.x, p.y, zs[s]));
                 }
             }
         }
@@ -153,6 +197,30 @@ fn fill_surface(
         }
     }
     Ok(())
+}
+
+/// Largest slope (lateral arc length per unit height) at which a muscle corner moves along
+/// the surface from one sample level to the next.
+const CORNER_SLOPE: f64 = 1.0;
+
+/// A muscle corner at the next sample level (height step `dz`): the point of the section
+/// `ring` nearest to its previous position `prev`, moved along the section towards `target`
+/// (the corner rule's point at this level) by at most `CORNER_SLOPE · dz`. Returns the point
+/// and the arc length it may still move (the window of the reflex-corner search). So the
+/// corner fiber is continuous in z: where the rule's point jumps across a bump of the surface
+/// (the biceps' groove between its heads, z ≈ 183–220), the corner stays and the surface
+/// fibers and the subdomain meshes built from them do not twist.
+fn follow(
+    ring: &crate::fibers::fold::Ring,
+    prev: Point2,
+    target: Point2,
+    dz: f64,
+) -> (Point2, f64) {
+    let total = ring.perimeter();
+    let a = ring.position(prev);
+    let d = (ring.position(target) - a + 0.5 * total).rem_euclid(total) - 0.5 * total;
+    let max = CORNER_SLOPE * dz;
+    (ring.at(a + d.clamp(-max, max)), max)
 }
 
 /// The last level's surface fibers of face `f` (ring order, as in [`fill_surface`]) at sample
@@ -771,6 +839,11 @@ fn trace_stage(
         .flat_map(|j| (0..n).map(move |i| (i, j)))
         .filter(|&(i, j)| is_seed(n, i, j, final_level) && !on_surface(b, i, j))
         .collect();
+    let m = n - 1;
+    let start_corners = [(0, 0), (m, 0), (m, m), (0, m)].map(|(i, j)| {
+        let p = received.as_ref().and_then(|r| r[j * n + i].as_ref()).and_then(|f| f.first());
+        p.map(|p| Point2::new(p.x, p.y))
+    });
     let seeds: Vec<Point3> = nodes
         .iter()
         .map(|&(i, j)| {
@@ -813,7 +886,7 @@ fn trace_stage(
             }
         }
     }
-    fill_surface(ctx, b, grid, zs, final_level)?;
+    fill_surface(ctx, b, grid, zs, final_level, 2 * seed_level, start_corners)?;
     let r = repair(b, grid, final_level);
     counts.repaired[1] += r[0] as f64;
     counts.repaired[2] += r[1] as f64;

@@ -8,6 +8,7 @@
 use super::border::Border;
 use super::{Context, LevelReport, Place, checkpoint};
 use crate::comm::{Comm, ReduceOp};
+use crate::fiber_pipeline as pipeline;
 use crate::fibers::{self, FiberGrid};
 use crate::geom::Point3;
 use crate::job::JobError;
@@ -217,29 +218,20 @@ fn read_grid(path: &Path) -> Result<FiberGrid, String> {
     Ok(g)
 }
 
-/// The written grid's levels checked for folded or degenerate quads and untangled where
-/// needed ([`fibers::fold::untangle_level`], surface fibers sliding along the cross-section at
-/// the level's height), as the serial pipeline does: the subdomains' fibers meet at their
-/// faces, and where streamlines converge near a muscle corner the last level's quads can fold.
+/// The written grid finished as the serial pipeline finishes its own: interior fiber points
+/// outside their level's cross-section are moved onto it ([`pipeline::contain`]), then folded
+/// or degenerate quads are untangled ([`pipeline::untangle`], surface fibers sliding along the
+/// cross-section). The subdomains' fibers meet at their faces, and where streamlines converge
+/// near a muscle corner the last level's quads can fold. The serial pipeline's re-spacing of
+/// the outer quarter is not applied: measured on the biceps (ℓ = 1) it raises the 15 × 15
+/// length variance from 0.0143 to 0.0155 and the 17 × 17 angle variance from 0.178 to 0.189.
 /// Returns the number of fiber points moved (0: the grid is unchanged).
 fn untangle(ctx: &Context, grid: &mut FiberGrid) -> Result<usize, String> {
-    let (nx, ny, np) = (grid.nx, grid.ny, grid.n_points);
-    let params = fibers::fold::FoldParams::default();
-    let mut moved = 0;
-    for k in 0..np {
-        let mut level = grid.level(k);
-        if fibers::fold::check_level(&level, nx, ny, &params, None).is_valid() {
-            continue;
-        }
-        let section = ctx.section(grid.fiber(0, 0)[k].z)?;
-        let ring = fibers::fold::Ring::new(&section);
-        moved += fibers::fold::untangle_level(&mut level, nx, ny, Some(&ring), &params).moved;
-        for (f, p) in level.iter().enumerate() {
-            grid.points[f * np + k].x = p.x;
-            grid.points[f * np + k].y = p.y;
-        }
-    }
-    Ok(moved)
+    let sections = (0..grid.n_points)
+        .map(|k| ctx.section(grid.fiber(0, 0)[k].z))
+        .collect::<Result<Vec<_>, String>>()?;
+    let clamped = pipeline::contain(&sections, grid);
+    Ok(clamped + pipeline::untangle(&sections, grid))
 }
 
 #[allow(clippy::too_many_arguments)]
