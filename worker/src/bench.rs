@@ -415,7 +415,8 @@ pub fn parallel(
                 .into_iter()
                 .flatten()
                 .map(|l| {
-                    let warm = if l["laplace_warm_start"].as_bool() == Some(true) { " warm" } else { "" };
+                    let warm =
+                        if l["laplace_warm_start"].as_bool() == Some(true) { " warm" } else { "" };
                     format!("level {} {}{warm}", l["level"], l["laplace_iterations"])
                 })
                 .collect();

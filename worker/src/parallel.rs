@@ -289,8 +289,15 @@ pub fn run(
             let place = Place::new(l, sub.rank());
             let final_level = l == fspec.level;
             let parent_field = field.take();
-            let outcome =
-                level::run_level(&ctx, sub, progress, place, b, parent_field.as_ref(), final_level)?;
+            let outcome = level::run_level(
+                &ctx,
+                sub,
+                progress,
+                place,
+                b,
+                parent_field.as_ref(),
+                final_level,
+            )?;
             drop(parent_field);
             field = outcome.field;
             reports.push(outcome.report);

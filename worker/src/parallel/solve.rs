@@ -74,9 +74,10 @@ pub struct SolveParams {
     /// 24 with the full fine grid.
     pub coarse_size: f64,
     /// Gauss–Seidel sweeps before and after each coarse correction in the local and coarse
-    /// V-cycles (the serial solver's `smoothing_sweeps`, whose default is 1). Default 2: on
-    /// the biceps ℓ = 1 29 iterations instead of 36, ℓ = 2 39 instead of 92, at less than 1.5
-    /// times the cost of a V-cycle.
+    /// V-cycles (the serial solver's `smoothing_sweeps`); 0 (default) chooses 1 up to ℓ = 1
+    /// and 2 from ℓ = 2 on. Measured on the biceps (warm start): ℓ = 2 39 iterations with 2
+    /// sweeps against 92 with 1 (and 56 with 3); ℓ = 1 29 against 36, which does not pay for
+    /// the ~1.5 times dearer V-cycle there.
     pub sweeps: usize,
     /// V-cycles per coarse solve (a stationary iteration, symmetric positive definite for any
     /// count). Default 1.
@@ -95,7 +96,7 @@ impl Default for SolveParams {
             coarse_elements: 8,
             coarse_size: 8.0,
             coarse_cycles: 1,
-            sweeps: 2,
+            sweeps: 0,
             weighted: true,
         }
     }
@@ -314,7 +315,12 @@ pub fn setup(
     let mut zr = [bottom, -top];
     comm.all_reduce(&mut zr, ReduceOp::Min);
     let (zb, zt) = (zr[0], -zr[1]);
-    let lp = &LaplaceParams { smoothing_sweeps: params.sweeps, ..params.laplace.clone() };
+    let sweeps = match params.sweeps {
+        0 if layout.level >= 2 => 2,
+        0 => 1,
+        s => s,
+    };
+    let lp = &LaplaceParams { smoothing_sweeps: sweeps, ..params.laplace.clone() };
     let boundary = lp.boundary;
     let element = lp.element;
 

@@ -232,7 +232,12 @@ mod tests {
         let mesh = laplace::distorted_box([6, 6, 8], [1.0, 1.0, 2.0], 0.1);
         let f = |p: &Point3| 0.3 * p.x - 0.2 * p.y + 0.5 * p.z + 1.0;
         let values = mesh.nodes.iter().map(f).collect();
-        let field = Potential { mesh: mesh.clone(), element: Element::Q1, values, info: Default::default() };
+        let field = Potential {
+            mesh: mesh.clone(),
+            element: Element::Q1,
+            values,
+            info: Default::default(),
+        };
         let fine = laplace::refine(&mesh, 2);
         let got = interpolate(&field, &fine.nodes, fine.nx, fine.ny);
         for (p, v) in fine.nodes.iter().zip(&got) {

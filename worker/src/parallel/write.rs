@@ -329,7 +329,10 @@ fn finish_files(
                 laplace_iterations: r.laplace_iterations,
                 laplace_residual: r.laplace_residual,
                 laplace_warm_start: r.laplace_warm_start,
-                laplace_initial_residual: r.laplace_initial_residual.is_finite().then_some(r.laplace_initial_residual),
+                laplace_initial_residual: r
+                    .laplace_initial_residual
+                    .is_finite()
+                    .then_some(r.laplace_initial_residual),
                 peak_rss_mib_max: r.peak_rss_mib.map(|m| m[0]),
                 peak_rss_mib_total: r.peak_rss_mib.map(|m| m[1]),
             })

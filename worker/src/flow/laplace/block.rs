@@ -89,10 +89,8 @@ impl BlockVCycle {
     ) -> Result<BlockVCycle, LaplaceError> {
         // Tolerant of folds: the V-cycle only preconditions (the block's operator is assembled
         // strictly), and the coarse grid of the distributed solve can fold.
-        let mut st = Stencil::assemble_q1_with(mesh, true).map_err(|e| LaplaceError::InvertedElement {
-            element: Element::Q1,
-            index: e.element,
-            det: e.det,
+        let mut st = Stencil::assemble_q1_with(mesh, true).map_err(|e| {
+            LaplaceError::InvertedElement { element: Element::Q1, index: e.element, det: e.det }
         })?;
         let set = FixedSet::Faces(fixed);
         st.bake_fixed(&set.mask(st.dims));
