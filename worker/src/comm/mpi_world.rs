@@ -55,18 +55,15 @@ impl MpiComm {
         }
     }
 
-    /// The longest sleep between two probes: 1 ms, and 1 ms per 8 ranks per core beyond
-    /// that (4 ms for 64 ranks on 2 cores), since every waiting rank's probe takes a core
-    /// from a working one; `MYOMESH_POLL_MAX_US` overrides it.
+    /// The longest sleep between two probes: 1 ms, or `MYOMESH_POLL_MAX_US` (for measuring;
+    /// 4 ms for 64 ranks on 2 cores looked slower: a rank woken late idles the cores whenever
+    /// the ranks it feeds are all waiting).
     fn max_pause(&self) -> std::time::Duration {
-        static CORES: std::sync::OnceLock<(usize, Option<u64>)> = std::sync::OnceLock::new();
-        let (cores, set) = *CORES.get_or_init(|| {
-            let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-            let set = std::env::var("MYOMESH_POLL_MAX_US").ok().and_then(|v| v.parse().ok());
-            (cores, set)
+        static SET: std::sync::OnceLock<Option<u64>> = std::sync::OnceLock::new();
+        let set = *SET.get_or_init(|| {
+            std::env::var("MYOMESH_POLL_MAX_US").ok().and_then(|v| v.parse().ok())
         });
-        let us = set.unwrap_or(1000 * (self.size() / (8 * cores)).max(1) as u64);
-        std::time::Duration::from_micros(us.max(1))
+        std::time::Duration::from_micros(set.unwrap_or(1000).max(1))
     }
 
     /// A barrier that sleeps while it waits (see [`MpiComm::wait_for`]): every rank reports
