@@ -60,9 +60,8 @@ impl MpiComm {
     /// the ranks it feeds are all waiting).
     fn max_pause(&self) -> std::time::Duration {
         static SET: std::sync::OnceLock<Option<u64>> = std::sync::OnceLock::new();
-        let set = *SET.get_or_init(|| {
-            std::env::var("MYOMESH_POLL_MAX_US").ok().and_then(|v| v.parse().ok())
-        });
+        let set = *SET
+            .get_or_init(|| std::env::var("MYOMESH_POLL_MAX_US").ok().and_then(|v| v.parse().ok()));
         std::time::Duration::from_micros(set.unwrap_or(1000).max(1))
     }
 
