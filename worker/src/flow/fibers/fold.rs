@@ -523,25 +523,70 @@ const SOR_OMEGA: f64 = 1.8;
 
 /// Successive over-relaxation sweeps moving every interior node of `region` towards the mean
 /// of its four neighbours, until no step is longer than 1e-9 of the mean edge.
+///
+/// The sweep is the lexicographic one (node index j·nx + i ascending: the left and lower
+/// neighbours already moved in this sweep, the right and upper ones not yet), computed in
+/// wavefront order ([`wavefront`]): the same numbers, faster.
 fn relax_region(s: &mut [Point2], nx: usize, ny: usize, region: &[bool], sweeps: usize) {
     let tol = 1e-9 * mean_edge(s, nx, ny);
-    let nodes: Vec<usize> = (0..nx * ny)
-        .filter(|&n| region[n] && n % nx > 0 && n % nx < nx - 1 && n / nx > 0 && n / nx < ny - 1)
-        .collect();
+    let nodes = wavefront(nx, ny, |n| region[n]);
     for _ in 0..sweeps {
-        // The longest step, compared squared (no square root per node).
-        let mut moved2: f64 = 0.0;
-        for &n in &nodes {
-            let m =
-                (s[n - 1].coords + s[n + 1].coords + s[n - nx].coords + s[n + nx].coords) * 0.25;
-            let step = (m - s[n].coords) * SOR_OMEGA;
-            moved2 = moved2.max(step.norm_squared());
-            s[n] += step;
+        // The longest step, compared squared (no square root per node), as the maximum of
+        // four running maxima (the maximum does not depend on the order it is taken in; four
+        // keep the comparisons off the critical path).
+        let mut m = [0.0f64; 4];
+        let mut quads = nodes.chunks_exact(4);
+        for q in &mut quads {
+            m[0] = m[0].max(sor_step(s, nx, q[0]));
+            m[1] = m[1].max(sor_step(s, nx, q[1]));
+            m[2] = m[2].max(sor_step(s, nx, q[2]));
+            m[3] = m[3].max(sor_step(s, nx, q[3]));
         }
+        for &n in quads.remainder() {
+            m[0] = m[0].max(sor_step(s, nx, n));
+        }
+        let moved2 = m.iter().fold(0.0f64, |a, &b| a.max(b));
         if moved2.sqrt() <= tol {
             break;
         }
     }
+}
+
+/// One SOR update of node n towards the mean of its four neighbours; the squared step.
+#[inline(always)]
+fn sor_step(s: &mut [Point2], nx: usize, n: usize) -> f64 {
+    let m = (s[n - 1].coords + s[n + 1].coords + s[n - nx].coords + s[n + nx].coords) * 0.25;
+    let step = (m - s[n].coords) * SOR_OMEGA;
+    s[n] += step;
+    step.norm_squared()
+}
+
+/// The interior nodes n = j·nx + i of an nx × ny grid with `keep(n)`, ordered by
+/// anti-diagonal i + j, then by i.
+///
+/// A Gauss–Seidel (or SOR) sweep of the 5-point stencil in lexicographic order reads, at
+/// node (i, j), the new values of (i − 1, j) and (i, j − 1) and the old values of (i + 1, j)
+/// and (i, j + 1). Those are on the diagonals before and after node (i, j)'s, so the sweep in
+/// this order reads the same values and computes exactly the same numbers; but the nodes of
+/// one diagonal do not depend on each other, and the processor overlaps their updates instead
+/// of waiting for each node's result before starting the next (measured on the 33 × 33 fiber
+/// grids of the biceps: the relaxation, most of the untangling's time, about 2× faster).
+pub(crate) fn wavefront(nx: usize, ny: usize, keep: impl Fn(usize) -> bool) -> Vec<usize> {
+    let mut out = Vec::with_capacity(nx * ny);
+    if nx < 3 || ny < 3 {
+        return out;
+    }
+    for d in 2..nx + ny - 3 {
+        let lo = d.saturating_sub(ny - 2).max(1);
+        let hi = (d - 1).min(nx - 2);
+        for i in lo..=hi {
+            let n = (d - i) * nx + i;
+            if keep(n) {
+                out.push(n);
+            }
+        }
+    }
+    out
 }
 
 /// Every maximal run of boundary nodes in `region` (along the boundary cycle, split at the
@@ -610,6 +655,71 @@ mod tests {
 
     fn square(n: usize) -> Vec<Point2> {
         (0..n * n).map(|q| Point2::new((q % n) as f64, (q / n) as f64)).collect()
+    }
+
+    /// The wavefront order lists every interior node once, and every node after its left
+    /// and lower neighbours and before its right and upper ones (what makes the sweep in
+    /// that order the lexicographic sweep).
+    #[test]
+    fn wavefront_order_keeps_the_sweep_dependencies() {
+        for (nx, ny) in [(3, 3), (5, 9), (9, 5), (33, 33), (4, 17)] {
+            let order = wavefront(nx, ny, |_| true);
+            assert_eq!(order.len(), (nx - 2) * (ny - 2));
+            let mut at = vec![usize::MAX; nx * ny];
+            for (q, &n) in order.iter().enumerate() {
+                assert_eq!(at[n], usize::MAX, "node {n} twice");
+                at[n] = q;
+            }
+            for &n in &order {
+                for before in [n - 1, n - nx] {
+                    assert!(at[before] == usize::MAX || at[before] < at[n]);
+                }
+                for after in [n + 1, n + nx] {
+                    assert!(at[after] == usize::MAX || at[after] > at[n]);
+                }
+            }
+            let some = wavefront(nx, ny, |n| n % 3 == 0);
+            assert!(some.iter().all(|&n| n % 3 == 0));
+            assert_eq!(some.len(), order.iter().filter(|&&n| n % 3 == 0).count());
+        }
+    }
+
+    /// The wavefront sweep gives bit for bit the lexicographic sweep's nodes.
+    #[test]
+    fn relaxation_in_wavefront_order_is_the_lexicographic_one() {
+        let (nx, ny) = (13, 11);
+        let mut s: Vec<Point2> = (0..nx * ny)
+            .map(|q| {
+                let (i, j) = ((q % nx) as f64, (q / nx) as f64);
+                Point2::new(i + 0.37 * (1.7 * j + i).sin(), j + 0.29 * (2.3 * i - j).cos())
+            })
+            .collect();
+        let region: Vec<bool> = (0..nx * ny).map(|n| (n * 7) % 5 != 0).collect();
+        let mut lex = s.clone();
+        let tol = 1e-9 * mean_edge(&lex, nx, ny);
+        for _ in 0..200 {
+            let mut moved2: f64 = 0.0;
+            for n in (0..nx * ny).filter(|&n| {
+                region[n] && n % nx > 0 && n % nx < nx - 1 && n / nx > 0 && n / nx < ny - 1
+            }) {
+                let m = (lex[n - 1].coords
+                    + lex[n + 1].coords
+                    + lex[n - nx].coords
+                    + lex[n + nx].coords)
+                    * 0.25;
+                let step = (m - lex[n].coords) * SOR_OMEGA;
+                moved2 = moved2.max(step.norm_squared());
+                lex[n] += step;
+            }
+            if moved2.sqrt() <= tol {
+                break;
+            }
+        }
+        relax_region(&mut s, nx, ny, &region, 200);
+        for (a, b) in s.iter().zip(&lex) {
+            assert_eq!(a.x.to_bits(), b.x.to_bits());
+            assert_eq!(a.y.to_bits(), b.y.to_bits());
+        }
     }
 
     #[test]
