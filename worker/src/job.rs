@@ -369,10 +369,6 @@ pub fn run_fibers(
             f(&path).map_err(|source| JobError::Write { path: path.clone(), source })?;
             Ok(path)
         };
-    let mut files = vec![
-        write(&with_name, &|p| output::write_fibers_bin(p, &r.with_boundary, ts))?,
-        write(&without_name, &|p| output::write_fibers_bin(p, &r.no_boundary, ts))?,
-    ];
     // Termination codes per written fiber: key fibers carry theirs, interpolated ones −1.
     let s = fspec.fine + 1;
     let key_n = (r.with_boundary.nx - 1) / s + 1;
@@ -388,23 +384,47 @@ pub fn run_fibers(
             (output::termination_code(d), output::termination_code(u))
         })
         .collect();
-    if spec.output.vtk {
-        files
-            .push(write("fibers.vtp", &|p| output::write_fibers_vtp(p, &r.with_boundary, &codes))?);
-        files.push(write("mesh.vts", &|p| output::write_vts(p, &r.mesh.mesh, &r.mesh.elements))?);
-        files.push(write("quality.svg", &|p| {
-            crate::toolbox::picture::write_mesh_quality_svg(p, &r.mesh.mesh, &r.mesh.elements)
-        })?);
-    }
-    let quality = fibers::file_quality;
+    // Three independent jobs at once (the files do not depend on each other, nor the quality
+    // on the files): `fibers.vtp` (number formatting, most of the time), the other files,
+    // and the quality of both grids. The files list keeps the order of a serial write; the
+    // first failure in that order is the one reported.
+    let (files, (with_quality, without_quality)) = std::thread::scope(|scope| {
+        let vtp = spec.output.vtk.then(|| {
+            scope.spawn(|| {
+                write("fibers.vtp", &|p| output::write_fibers_vtp(p, &r.with_boundary, &codes))
+            })
+        });
+        let quality = scope.spawn(|| {
+            (
+                fibers::file_quality(&r.with_boundary, &with_name),
+                fibers::file_quality(&r.no_boundary, &without_name),
+            )
+        });
+        let mut files = vec![
+            write(&with_name, &|p| output::write_fibers_bin(p, &r.with_boundary, ts)),
+            write(&without_name, &|p| output::write_fibers_bin(p, &r.no_boundary, ts)),
+        ];
+        if let Some(vtp) = vtp {
+            let mesh = &r.mesh;
+            let vts = write("mesh.vts", &|p| output::write_vts(p, &mesh.mesh, &mesh.elements));
+            let svg = write("quality.svg", &|p| {
+                crate::toolbox::picture::write_mesh_quality_svg(p, &mesh.mesh, &mesh.elements)
+            });
+            files.push(vtp.join().unwrap_or_else(|e| std::panic::resume_unwind(e)));
+            files.extend([vts, svg]);
+        }
+        let quality = quality.join().unwrap_or_else(|e| std::panic::resume_unwind(e));
+        (files.into_iter().collect::<Result<Vec<PathBuf>, JobError>>(), quality)
+    });
+    let mut files = files?;
     warnings.extend(r.mesh.warnings.iter().cloned());
     warnings.extend(r.warnings.iter().cloned());
     let mut stage_seconds = vec![("surface".to_string(), t_surface)];
     stage_seconds.extend(r.stage_seconds.iter().cloned());
     stage_seconds.push(("output".to_string(), t_out.elapsed().as_secs_f64()));
     let mut report = FiberReport {
-        with_boundary: quality(&r.with_boundary, &with_name),
-        no_boundary: quality(&r.no_boundary, &without_name),
+        with_boundary: with_quality,
+        no_boundary: without_quality,
         min_scaled_jacobian: r.mesh.quality.min_scaled_jacobian,
         inverted_elements: r.mesh.quality.inverted_elements,
         traced: r.traced,

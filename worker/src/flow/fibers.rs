@@ -370,20 +370,27 @@ pub struct FiberQuality {
 
 /// Evaluates [`FiberQuality`].
 pub fn quality(grid: &FiberGrid) -> FiberQuality {
-    let mut angles = Vec::new();
+    let params = fold::FoldParams::default();
+    // The levels in parallel, the sums in level order afterwards: the same numbers as one
+    // pass over the levels.
+    let levels = crate::fiber_pipeline::par_levels(grid.n_points, |k| {
+        let level = grid.level(k);
+        let lvar = crate::quality::script_length_variance(&level, grid.nx, grid.ny);
+        let mut angles = Vec::with_capacity(4 * grid.nx * grid.ny);
+        let q = fold::check_level(&level, grid.nx, grid.ny, &params, Some(&mut angles));
+        (lvar, q, angles)
+    });
     let mut lvar = 0.0;
     let mut sections = fold::SectionQuality::default();
-    let params = fold::FoldParams::default();
-    for k in 0..grid.n_points {
-        let level = grid.level(k);
-        lvar += crate::quality::script_length_variance(&level, grid.nx, grid.ny);
-        let q = fold::check_level(&level, grid.nx, grid.ny, &params, Some(&mut angles));
-        sections.add(&q);
+    for (l, q, _) in &levels {
+        lvar += l;
+        sections.add(q);
     }
     // Sequential sums in the script's order (Python's `sum`).
-    let n = angles.len().max(1) as f64;
-    let mean = angles.iter().fold(0.0, |a, b| a + b) / n;
-    let var = angles.iter().fold(0.0, |a, b| a + (b - mean) * (b - mean)) / n;
+    let angles = || levels.iter().flat_map(|(_, _, a)| a);
+    let n = angles().count().max(1) as f64;
+    let mean = angles().fold(0.0, |a, b| a + b) / n;
+    let var = angles().fold(0.0, |a, b| a + (b - mean) * (b - mean)) / n;
     FiberQuality {
         total_fibers: grid.nx * grid.ny,
         valid_fibers: grid.valid_count(),
