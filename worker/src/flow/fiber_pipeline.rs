@@ -482,7 +482,7 @@ fn key_fibers(
 /// `f(0) … f(n − 1)` on up to `std::thread::available_parallelism` threads, each taking a
 /// contiguous run of indices; the results in index order. The fiber levels are independent,
 /// so the results do not depend on the thread count.
-fn par_levels<T: Send>(n: usize, f: impl Fn(usize) -> T + Sync) -> Vec<T> {
+pub(crate) fn par_levels<T: Send>(n: usize, f: impl Fn(usize) -> T + Sync) -> Vec<T> {
     let threads = std::thread::available_parallelism().map_or(1, |t| t.get()).min(n.max(1));
     if threads <= 1 {
         return (0..n).map(f).collect();
