@@ -49,7 +49,7 @@ use crate::geom::Point3;
 use crate::progress::{Progress, Stage};
 use integrate::{Tracer, TracerStats};
 use locate::{Geometry, Located, SearchStats};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
@@ -283,31 +283,35 @@ pub fn trace_with_progress(
         0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
         t => t,
     };
-    let chunk = located.len().div_ceil(threads.max(1)).max(1);
+    // The seeds are dealt one at a time to whichever thread is free (streamlines differ
+    // much in cost: contiguous halves left one of two threads idle for a fifth of the stage
+    // on the biceps); every streamline depends on its seed only, so the lines, put back in
+    // seed order, do not depend on who traced them.
+    let next = AtomicUsize::new(0);
     let cancel = AtomicBool::new(false);
     let (done_tx, done_rx) = mpsc::channel::<()>();
-    let results: Vec<(Vec<Streamline>, TracerStats)> = std::thread::scope(|s| {
-        let handles: Vec<_> = located
-            .chunks(chunk)
-            .enumerate()
-            .map(|(c, part)| {
-                let geom = &geom;
-                let cancel = &cancel;
+    let results: Vec<(Vec<(usize, Streamline)>, TracerStats)> = std::thread::scope(|s| {
+        let handles: Vec<_> = (0..threads.clamp(1, located.len().max(1)))
+            .map(|_| {
+                let (geom, cancel, next, located) = (&geom, &cancel, &next, &located);
                 let done = done_tx.clone();
                 s.spawn(move || {
                     let near = params.step <= geom.min_edge;
                     let stats = TracerStats::default();
                     let mut t = Tracer { geom, field, params, planes, near, stats };
-                    let mut lines = Vec::with_capacity(part.len());
-                    for (q, loc) in part.iter().enumerate() {
-                        if cancel.load(Ordering::Relaxed) {
+                    let mut lines = Vec::new();
+                    loop {
+                        let index = next.fetch_add(1, Ordering::Relaxed);
+                        if index >= located.len() || cancel.load(Ordering::Relaxed) {
                             break;
                         }
-                        let index = c * chunk + q;
-                        lines.push(match loc {
-                            Some(l) => t.streamline(l, index),
-                            None => outside(seeds[index], index),
-                        });
+                        lines.push((
+                            index,
+                            match &located[index] {
+                                Some(l) => t.streamline(l, index),
+                                None => outside(seeds[index], index),
+                            },
+                        ));
                         // The receiver outlives the threads; a send cannot fail here.
                         let _ = done.send(());
                     }
@@ -330,9 +334,11 @@ pub fn trace_with_progress(
         seeds_outside: (0..located.len()).filter(|&i| located[i].is_none()).collect(),
         ..TraceStats::default()
     };
-    let mut lines = Vec::with_capacity(seeds.len());
+    let mut slots: Vec<Option<Streamline>> = (0..located.len()).map(|_| None).collect();
     for (part, st) in results {
-        lines.extend(part);
+        for (index, line) in part {
+            slots[index] = Some(line);
+        }
         stats.steps += st.steps;
         stats.element_hits += st.search.element_hits;
         stats.neighbour_hits += st.search.neighbour_hits;
@@ -343,6 +349,8 @@ pub fn trace_with_progress(
         stats.forced_steps += st.forced_steps;
         stats.face_crossings += st.face_crossings;
     }
+    // Not cancelled: the threads took every index.
+    let lines = slots.into_iter().map(|l| l.expect("every seed was traced")).collect();
     Ok(Streamlines { lines, stats })
 }
 
