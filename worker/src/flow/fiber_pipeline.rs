@@ -19,7 +19,7 @@
 //! surface before the final ring is built.
 
 use crate::fibers::{self, FiberGrid, SampleParams};
-use crate::geom::{Point2, Point3, point_in_polygon};
+use crate::geom::{Point2, Point3, PolygonIndex};
 use crate::laplace::{self, Boundary, Element, LaplaceParams, Potential};
 use crate::pipeline::{self, MeshError, MeshParams, MeshResult};
 use crate::progress::{Progress, Stage};
@@ -537,12 +537,13 @@ fn contain(sections: &[Vec<Point2>], grid: &mut FiberGrid) -> usize {
     let (nx, ny) = (grid.nx, grid.ny);
     let levels = par_levels(sections.len().min(grid.n_points), |k| {
         let ring = &sections[k];
+        let index = PolygonIndex::new(ring);
         let mut level = grid.level(k);
         let mut moved = 0;
         for j in 1..ny.saturating_sub(1) {
             for i in 1..nx.saturating_sub(1) {
                 let q = level[j * nx + i];
-                if !point_in_polygon(q, ring) {
+                if !index.contains(q) {
                     level[j * nx + i] = nearest_on_ring(ring, q);
                     moved += 1;
                 }
