@@ -936,7 +936,8 @@ fn fill_boundary_layer(grid: &mut FiberGrid, p: &BoundaryLayerParams) {
     }
     let layer = |n: usize| ((n - 1) / p.divisor.max(1)).max(2).min((n - 1) / 2);
     let (lx, ly) = (layer(nx), layer(ny));
-    for k in 0..np {
+    // Level by level in parallel (the levels are independent).
+    let levels = par_levels(np, |k| {
         let mut level = grid.level(k);
         for j in 1..ny - 1 {
             let row: Vec<usize> = (0..nx).map(|i| j * nx + i).collect();
@@ -950,10 +951,10 @@ fn fill_boundary_layer(grid: &mut FiberGrid, p: &BoundaryLayerParams) {
             let back: Vec<usize> = col.iter().rev().copied().collect();
             respace_line(&mut level, &back[..=ly]);
         }
-        for (f, q) in level.iter().enumerate() {
-            grid.points[f * np + k].x = q.x;
-            grid.points[f * np + k].y = q.y;
-        }
+        level
+    });
+    for (k, level) in levels.iter().enumerate() {
+        set_level(grid, k, level);
     }
 }
 

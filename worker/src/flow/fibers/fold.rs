@@ -144,8 +144,37 @@ fn check(
     out
 }
 
-/// Orientation of the grid: the sign of its total signed area.
+/// Orientation of the grid: the sign of its total signed area (the quads' cross products
+/// summed in quad order; −1 if the sum is negative, else 1).
+///
+/// The untangler asks for it tens of thousands of times per fiber grid, so the sum is first
+/// taken with four running sums (no chain of dependent additions). Any order of summing the
+/// same n terms tᵢ lands within γ·Σ|tᵢ| of the exact sum, γ = (n − 1)·u/(1 − (n − 1)·u)
+/// (u = 2⁻⁵³; N. J. Higham, "Accuracy and Stability of Numerical Algorithms", 2nd ed.,
+/// §4.2); where the fast sum is further than 8·n·u·Σ|tᵢ| from zero, the exact sum and the
+/// sequential one have its sign. Otherwise (and for non-finite terms) the sequential sum
+/// decides, so the answer is always the sequential sum's.
 pub fn orientation(s: &[Point2], nx: usize, ny: usize) -> f64 {
+    let (mut part, mut magnitude) = ([0.0f64; 4], 0.0f64);
+    let mut n = 0usize;
+    for j in 0..ny.saturating_sub(1) {
+        for i in 0..nx.saturating_sub(1) {
+            let q = quad(s, nx, i, j);
+            let t = cross2(q[2] - q[0], q[3] - q[1]);
+            part[n % 4] += t;
+            magnitude += t.abs();
+            n += 1;
+        }
+    }
+    let fast = (part[0] + part[1]) + (part[2] + part[3]);
+    if fast.abs() > 4.0 * n as f64 * f64::EPSILON * magnitude {
+        return if fast < 0.0 { -1.0 } else { 1.0 };
+    }
+    sequential_orientation(s, nx, ny)
+}
+
+/// [`orientation`] by the sequential sum.
+fn sequential_orientation(s: &[Point2], nx: usize, ny: usize) -> f64 {
     let mut area = 0.0;
     for j in 0..ny.saturating_sub(1) {
         for i in 0..nx.saturating_sub(1) {
@@ -655,6 +684,27 @@ mod tests {
 
     fn square(n: usize) -> Vec<Point2> {
         (0..n * n).map(|q| Point2::new((q % n) as f64, (q / n) as f64)).collect()
+    }
+
+    /// The fast orientation is the sequential sum's sign, also for grids of nearly zero area.
+    #[test]
+    fn fast_orientation_is_the_sequential_one() {
+        let n = 9;
+        let mut s = square(n);
+        for flip in [1.0, -1.0] {
+            let g: Vec<Point2> = s.iter().map(|p| Point2::new(flip * p.x, p.y)).collect();
+            assert_eq!(orientation(&g, n, n), sequential_orientation(&g, n, n));
+            assert_eq!(orientation(&g, n, n), flip);
+        }
+        // Rows folded back onto each other: total area zero up to rounding.
+        for q in 0..n * n {
+            let (i, j) = (q % n, q / n);
+            let y = if j < n / 2 { j as f64 } else { (n - 1 - j) as f64 + 1e-13 * i as f64 };
+            s[q] = Point2::new(0.1 * i as f64 + 0.3, 0.7 * y + 0.1);
+        }
+        assert_eq!(orientation(&s, n, n), sequential_orientation(&s, n, n));
+        s[3] = Point2::new(f64::NAN, 0.0);
+        assert_eq!(orientation(&s, n, n), sequential_orientation(&s, n, n));
     }
 
     /// The wavefront order lists every interior node once, and every node after its left
