@@ -155,17 +155,29 @@ fn check(
 /// sequential one have its sign. Otherwise (and for non-finite terms) the sequential sum
 /// decides, so the answer is always the sequential sum's.
 pub fn orientation(s: &[Point2], nx: usize, ny: usize) -> f64 {
-    let (mut part, mut magnitude) = ([0.0f64; 4], 0.0f64);
-    let mut n = 0usize;
-    for j in 0..ny.saturating_sub(1) {
-        for i in 0..nx.saturating_sub(1) {
-            let q = quad(s, nx, i, j);
-            let t = cross2(q[2] - q[0], q[3] - q[1]);
-            part[n % 4] += t;
-            magnitude += t.abs();
-            n += 1;
+    let term = |i: usize, j: usize| {
+        let q = quad(s, nx, i, j);
+        cross2(q[2] - q[0], q[3] - q[1])
+    };
+    let (mut part, mut size) = ([0.0f64; 4], [0.0f64; 4]);
+    let (cols, rows) = (nx.saturating_sub(1), ny.saturating_sub(1));
+    for j in 0..rows {
+        let mut i = 0;
+        while i + 4 <= cols {
+            let t = [term(i, j), term(i + 1, j), term(i + 2, j), term(i + 3, j)];
+            for l in 0..4 {
+                part[l] += t[l];
+                size[l] += t[l].abs();
+            }
+            i += 4;
+        }
+        for i in i..cols {
+            let t = term(i, j);
+            part[0] += t;
+            size[0] += t.abs();
         }
     }
+    let (n, magnitude) = (cols * rows, (size[0] + size[1]) + (size[2] + size[3]));
     let fast = (part[0] + part[1]) + (part[2] + part[3]);
     if fast.abs() > 4.0 * n as f64 * f64::EPSILON * magnitude {
         return if fast < 0.0 { -1.0 } else { 1.0 };
@@ -328,7 +340,11 @@ pub fn untangle_level(
 /// The signed sine of the corner angle at grid corner node (ci, cj) in its quad (positive:
 /// convex for the grid's orientation); −1 for a zero edge.
 pub fn grid_corner_sine(s: &[Point2], nx: usize, ny: usize, ci: usize, cj: usize) -> f64 {
-    let sign = orientation(s, nx, ny);
+    corner_sine(s, nx, ny, orientation(s, nx, ny), ci, cj)
+}
+
+/// [`grid_corner_sine`] for a grid of orientation `sign`.
+fn corner_sine(s: &[Point2], nx: usize, ny: usize, sign: f64, ci: usize, cj: usize) -> f64 {
     let (i0, j0) = (ci.min(nx - 2), cj.min(ny - 2));
     let q = quad(s, nx, i0, j0);
     let ids = [(i0, j0), (i0 + 1, j0), (i0 + 1, j0 + 1), (i0, j0 + 1)];
@@ -345,10 +361,14 @@ pub fn grid_corner_sine(s: &[Point2], nx: usize, ny: usize, ci: usize, cj: usize
 /// corner moved (the caller then re-spaces the sides).
 fn fix_grid_corners(s: &mut [Point2], nx: usize, ny: usize, ring: &Ring, p: &FoldParams) -> bool {
     let per = ring.perimeter();
-    let sign = orientation(s, nx, ny);
+    // The orientation changes only where a corner moved.
+    let mut sign = orientation(s, nx, ny);
     let mut moved = false;
     for (ci, cj) in [(0, 0), (nx - 1, 0), (nx - 1, ny - 1), (0, ny - 1)] {
-        let here = grid_corner_sine(s, nx, ny, ci, cj);
+        if moved {
+            sign = orientation(s, nx, ny);
+        }
+        let here = corner_sine(s, nx, ny, sign, ci, cj);
         if here >= p.min_sine {
             continue;
         }
@@ -389,7 +409,6 @@ fn fix_grid_corners(s: &mut [Point2], nx: usize, ny: usize, ring: &Ring, p: &Fol
             s[bj * nx + ci] = ring.at(sv + db);
             moved = true;
         }
-        let _ = sign;
     }
     moved
 }
@@ -402,6 +421,12 @@ fn repair_corner_quads(s: &mut [Point2], nx: usize, ny: usize, p: &FoldParams) {
     if nx < 4 || ny < 4 {
         return;
     }
+    // The grid's orientation, recomputed only after s changed (`None`).
+    let mut sign = None;
+    let invalid_in = |s: &[Point2], sign: &mut Option<f64>, quads: &[(usize, usize)]| {
+        let sign = *sign.get_or_insert_with(|| orientation(s, nx, ny));
+        quads.iter().filter(|&&(i, j)| quad_invalid(s, nx, ny, p, sign, i, j)).count()
+    };
     for (ci, cj, di, dj) in [
         (0, 0, 1, 1),
         (nx - 1, 0, nx - 2, 1),
@@ -409,7 +434,7 @@ fn repair_corner_quads(s: &mut [Point2], nx: usize, ny: usize, p: &FoldParams) {
         (0, ny - 1, 1, ny - 2),
     ] {
         let (qi, qj) = (ci.min(nx - 2), cj.min(ny - 2));
-        if invalid_quads_in(s, nx, ny, p, &[(qi, qj)]).is_empty() {
+        if invalid_in(s, &mut sign, &[(qi, qj)]) == 0 {
             continue;
         }
         let (a, b) = (s[cj * nx + di], s[dj * nx + ci]);
@@ -421,11 +446,12 @@ fn repair_corner_quads(s: &mut [Point2], nx: usize, ny: usize, p: &FoldParams) {
             .into_iter()
             .filter(|&(i, j)| i + 1 < nx && j + 1 < ny)
             .collect();
-        let before = invalid_quads_in(s, nx, ny, p, &around).len();
+        let before = invalid_in(s, &mut sign, &around);
         let mut best = (before, old);
         for t in [0.5, 0.25, 0.75, 0.125] {
             s[d] = m + (e - m) * t;
-            let n = invalid_quads_in(s, nx, ny, p, &around).len();
+            sign = None;
+            let n = invalid_in(s, &mut sign, &around);
             if n < best.0 {
                 best = (n, s[d]);
             }
@@ -434,18 +460,8 @@ fn repair_corner_quads(s: &mut [Point2], nx: usize, ny: usize, p: &FoldParams) {
             }
         }
         s[d] = best.1;
+        sign = None;
     }
-}
-
-fn invalid_quads_in(
-    s: &[Point2],
-    nx: usize,
-    ny: usize,
-    p: &FoldParams,
-    quads: &[(usize, usize)],
-) -> Vec<(usize, usize)> {
-    let sign = orientation(s, nx, ny);
-    quads.iter().copied().filter(|&(i, j)| quad_invalid(s, nx, ny, p, sign, i, j)).collect()
 }
 
 /// Node-wise optimisation where re-embedding cannot help (next to a concave stretch of the
