@@ -444,7 +444,10 @@ impl XmlWriter<'_> {
         self.line(indent, "</DataArray>")
     }
 
-    fn rows<T: Copy>(
+    /// The values as text, `per_line` to a line. Large arrays are formatted in blocks of
+    /// [`ROWS_PER_BLOCK`] lines on all cores (number formatting is most of a big file's
+    /// time) and written in order: the same bytes as one line after the other.
+    fn rows<T: Copy + Sync>(
         &mut self,
         values: &[T],
         per_line: usize,
@@ -452,19 +455,51 @@ impl XmlWriter<'_> {
         text: &mut String,
         push: fn(&mut String, T),
     ) -> io::Result<()> {
-        for row in values.chunks(per_line) {
+        let block = ROWS_PER_BLOCK * per_line;
+        let threads = std::thread::available_parallelism().map_or(1, |t| t.get());
+        if threads < 2 || values.len() < 2 * block {
             text.clear();
-            text.extend(std::iter::repeat_n(' ', pad));
-            for (n, &value) in row.iter().enumerate() {
-                if n > 0 {
-                    text.push(' ');
+            format_rows(values, per_line, pad, text, push);
+            return self.w.write_all(text.as_bytes());
+        }
+        let mut texts = vec![String::new(); threads];
+        for round in values.chunks(threads * block) {
+            std::thread::scope(|scope| {
+                for (part, text) in round.chunks(block).zip(texts.iter_mut()) {
+                    scope.spawn(move || {
+                        text.clear();
+                        format_rows(part, per_line, pad, text, push);
+                    });
                 }
-                push(text, value);
+            });
+            for (text, _) in texts.iter().zip(round.chunks(block)) {
+                self.w.write_all(text.as_bytes())?;
             }
-            text.push('\n');
-            self.w.write_all(text.as_bytes())?;
         }
         Ok(())
+    }
+}
+
+/// Lines per block of parallel formatting (about 2 MB of text for points).
+const ROWS_PER_BLOCK: usize = 1 << 15;
+
+/// Appends the values to `text`, `per_line` to a line, each line indented by `pad` spaces.
+fn format_rows<T: Copy>(
+    values: &[T],
+    per_line: usize,
+    pad: usize,
+    text: &mut String,
+    push: fn(&mut String, T),
+) {
+    for row in values.chunks(per_line) {
+        text.extend(std::iter::repeat_n(' ', pad));
+        for (n, &value) in row.iter().enumerate() {
+            if n > 0 {
+                text.push(' ');
+            }
+            push(text, value);
+        }
+        text.push('\n');
     }
 }
 
@@ -733,6 +768,20 @@ mod tests {
         assert!(write_polylines(&path, &lines, &twice, &[]).is_err());
         assert!(write_polylines(&path, &lines, &[NamedField::scalars("", &a)], &[]).is_err());
         assert!(dir.entries().is_empty());
+    }
+
+    /// Arrays large enough for the parallel formatting give the bytes of the serial one.
+    #[test]
+    fn blocks_formatted_in_parallel_are_the_serial_text() {
+        let values: Vec<f64> =
+            (0..3 * (5 * ROWS_PER_BLOCK + 17)).map(|k| awkward(k) * (k as f64).sin()).collect();
+        let mut bytes = Vec::new();
+        let mut text = String::new();
+        XmlWriter { w: &mut bytes }.rows(&values, 3, 8, &mut text, push_f64).unwrap();
+        let mut serial = String::new();
+        format_rows(&values, 3, 8, &mut serial, push_f64);
+        assert_eq!(bytes, serial.as_bytes());
+        assert_eq!(serial.lines().count(), 5 * ROWS_PER_BLOCK + 17);
     }
 
     #[test]
