@@ -19,7 +19,7 @@
 //! surface before the final ring is built.
 
 use crate::fibers::{self, FiberGrid, SampleParams};
-use crate::geom::{Point2, Point3, point_in_polygon};
+use crate::geom::{Point2, Point3, PolygonIndex};
 use crate::laplace::{self, Boundary, Element, LaplaceParams, Potential};
 use crate::pipeline::{self, MeshError, MeshParams, MeshResult};
 use crate::progress::{Progress, Stage};
@@ -482,7 +482,7 @@ fn key_fibers(
 /// `f(0) … f(n − 1)` on up to `std::thread::available_parallelism` threads, each taking a
 /// contiguous run of indices; the results in index order. The fiber levels are independent,
 /// so the results do not depend on the thread count.
-fn par_levels<T: Send>(n: usize, f: impl Fn(usize) -> T + Sync) -> Vec<T> {
+pub(crate) fn par_levels<T: Send>(n: usize, f: impl Fn(usize) -> T + Sync) -> Vec<T> {
     let threads = std::thread::available_parallelism().map_or(1, |t| t.get()).min(n.max(1));
     if threads <= 1 {
         return (0..n).map(f).collect();
@@ -538,12 +538,13 @@ pub(crate) fn contain(sections: &[Vec<Point2>], grid: &mut FiberGrid) -> usize {
     let (nx, ny) = (grid.nx, grid.ny);
     let levels = par_levels(sections.len().min(grid.n_points), |k| {
         let ring = &sections[k];
+        let index = PolygonIndex::new(ring);
         let mut level = grid.level(k);
         let mut moved = 0;
         for j in 1..ny.saturating_sub(1) {
             for i in 1..nx.saturating_sub(1) {
                 let q = level[j * nx + i];
-                if !point_in_polygon(q, ring) {
+                if !index.contains(q) {
                     level[j * nx + i] = nearest_on_ring(ring, q);
                     moved += 1;
                 }
@@ -936,7 +937,8 @@ fn fill_boundary_layer(grid: &mut FiberGrid, p: &BoundaryLayerParams) {
     }
     let layer = |n: usize| ((n - 1) / p.divisor.max(1)).max(2).min((n - 1) / 2);
     let (lx, ly) = (layer(nx), layer(ny));
-    for k in 0..np {
+    // Level by level in parallel (the levels are independent).
+    let levels = par_levels(np, |k| {
         let mut level = grid.level(k);
         for j in 1..ny - 1 {
             let row: Vec<usize> = (0..nx).map(|i| j * nx + i).collect();
@@ -950,10 +952,10 @@ fn fill_boundary_layer(grid: &mut FiberGrid, p: &BoundaryLayerParams) {
             let back: Vec<usize> = col.iter().rev().copied().collect();
             respace_line(&mut level, &back[..=ly]);
         }
-        for (f, q) in level.iter().enumerate() {
-            grid.points[f * np + k].x = q.x;
-            grid.points[f * np + k].y = q.y;
-        }
+        level
+    });
+    for (k, level) in levels.iter().enumerate() {
+        set_level(grid, k, level);
     }
 }
 

@@ -144,8 +144,49 @@ fn check(
     out
 }
 
-/// Orientation of the grid: the sign of its total signed area.
+/// Orientation of the grid: the sign of its total signed area (the quads' cross products
+/// summed in quad order; −1 if the sum is negative, else 1).
+///
+/// The untangler asks for it tens of thousands of times per fiber grid, so the sum is first
+/// taken with four running sums (no chain of dependent additions). Any order of summing the
+/// same n terms tᵢ lands within γ·Σ|tᵢ| of the exact sum, γ = (n − 1)·u/(1 − (n − 1)·u)
+/// (u = 2⁻⁵³; N. J. Higham, "Accuracy and Stability of Numerical Algorithms", 2nd ed.,
+/// §4.2); where the fast sum is further than 8·n·u·Σ|tᵢ| from zero, the exact sum and the
+/// sequential one have its sign. Otherwise (and for non-finite terms) the sequential sum
+/// decides, so the answer is always the sequential sum's.
 pub fn orientation(s: &[Point2], nx: usize, ny: usize) -> f64 {
+    let term = |i: usize, j: usize| {
+        let q = quad(s, nx, i, j);
+        cross2(q[2] - q[0], q[3] - q[1])
+    };
+    let (mut part, mut size) = ([0.0f64; 4], [0.0f64; 4]);
+    let (cols, rows) = (nx.saturating_sub(1), ny.saturating_sub(1));
+    for j in 0..rows {
+        let mut i = 0;
+        while i + 4 <= cols {
+            let t = [term(i, j), term(i + 1, j), term(i + 2, j), term(i + 3, j)];
+            for l in 0..4 {
+                part[l] += t[l];
+                size[l] += t[l].abs();
+            }
+            i += 4;
+        }
+        for i in i..cols {
+            let t = term(i, j);
+            part[0] += t;
+            size[0] += t.abs();
+        }
+    }
+    let (n, magnitude) = (cols * rows, (size[0] + size[1]) + (size[2] + size[3]));
+    let fast = (part[0] + part[1]) + (part[2] + part[3]);
+    if fast.abs() > 4.0 * n as f64 * f64::EPSILON * magnitude {
+        return if fast < 0.0 { -1.0 } else { 1.0 };
+    }
+    sequential_orientation(s, nx, ny)
+}
+
+/// [`orientation`] by the sequential sum.
+fn sequential_orientation(s: &[Point2], nx: usize, ny: usize) -> f64 {
     let mut area = 0.0;
     for j in 0..ny.saturating_sub(1) {
         for i in 0..nx.saturating_sub(1) {
@@ -299,7 +340,11 @@ pub fn untangle_level(
 /// The signed sine of the corner angle at grid corner node (ci, cj) in its quad (positive:
 /// convex for the grid's orientation); −1 for a zero edge.
 pub fn grid_corner_sine(s: &[Point2], nx: usize, ny: usize, ci: usize, cj: usize) -> f64 {
-    let sign = orientation(s, nx, ny);
+    corner_sine(s, nx, ny, orientation(s, nx, ny), ci, cj)
+}
+
+/// [`grid_corner_sine`] for a grid of orientation `sign`.
+fn corner_sine(s: &[Point2], nx: usize, ny: usize, sign: f64, ci: usize, cj: usize) -> f64 {
     let (i0, j0) = (ci.min(nx - 2), cj.min(ny - 2));
     let q = quad(s, nx, i0, j0);
     let ids = [(i0, j0), (i0 + 1, j0), (i0 + 1, j0 + 1), (i0, j0 + 1)];
@@ -316,10 +361,14 @@ pub fn grid_corner_sine(s: &[Point2], nx: usize, ny: usize, ci: usize, cj: usize
 /// corner moved (the caller then re-spaces the sides).
 fn fix_grid_corners(s: &mut [Point2], nx: usize, ny: usize, ring: &Ring, p: &FoldParams) -> bool {
     let per = ring.perimeter();
-    let sign = orientation(s, nx, ny);
+    // The orientation changes only where a corner moved.
+    let mut sign = orientation(s, nx, ny);
     let mut moved = false;
     for (ci, cj) in [(0, 0), (nx - 1, 0), (nx - 1, ny - 1), (0, ny - 1)] {
-        let here = grid_corner_sine(s, nx, ny, ci, cj);
+        if moved {
+            sign = orientation(s, nx, ny);
+        }
+        let here = corner_sine(s, nx, ny, sign, ci, cj);
         if here >= p.min_sine {
             continue;
         }
@@ -360,7 +409,6 @@ fn fix_grid_corners(s: &mut [Point2], nx: usize, ny: usize, ring: &Ring, p: &Fol
             s[bj * nx + ci] = ring.at(sv + db);
             moved = true;
         }
-        let _ = sign;
     }
     moved
 }
@@ -373,6 +421,12 @@ fn repair_corner_quads(s: &mut [Point2], nx: usize, ny: usize, p: &FoldParams) {
     if nx < 4 || ny < 4 {
         return;
     }
+    // The grid's orientation, recomputed only after s changed (`None`).
+    let mut sign = None;
+    let invalid_in = |s: &[Point2], sign: &mut Option<f64>, quads: &[(usize, usize)]| {
+        let sign = *sign.get_or_insert_with(|| orientation(s, nx, ny));
+        quads.iter().filter(|&&(i, j)| quad_invalid(s, nx, ny, p, sign, i, j)).count()
+    };
     for (ci, cj, di, dj) in [
         (0, 0, 1, 1),
         (nx - 1, 0, nx - 2, 1),
@@ -380,7 +434,7 @@ fn repair_corner_quads(s: &mut [Point2], nx: usize, ny: usize, p: &FoldParams) {
         (0, ny - 1, 1, ny - 2),
     ] {
         let (qi, qj) = (ci.min(nx - 2), cj.min(ny - 2));
-        if invalid_quads_in(s, nx, ny, p, &[(qi, qj)]).is_empty() {
+        if invalid_in(s, &mut sign, &[(qi, qj)]) == 0 {
             continue;
         }
         let (a, b) = (s[cj * nx + di], s[dj * nx + ci]);
@@ -392,11 +446,12 @@ fn repair_corner_quads(s: &mut [Point2], nx: usize, ny: usize, p: &FoldParams) {
             .into_iter()
             .filter(|&(i, j)| i + 1 < nx && j + 1 < ny)
             .collect();
-        let before = invalid_quads_in(s, nx, ny, p, &around).len();
+        let before = invalid_in(s, &mut sign, &around);
         let mut best = (before, old);
         for t in [0.5, 0.25, 0.75, 0.125] {
             s[d] = m + (e - m) * t;
-            let n = invalid_quads_in(s, nx, ny, p, &around).len();
+            sign = None;
+            let n = invalid_in(s, &mut sign, &around);
             if n < best.0 {
                 best = (n, s[d]);
             }
@@ -405,18 +460,8 @@ fn repair_corner_quads(s: &mut [Point2], nx: usize, ny: usize, p: &FoldParams) {
             }
         }
         s[d] = best.1;
+        sign = None;
     }
-}
-
-fn invalid_quads_in(
-    s: &[Point2],
-    nx: usize,
-    ny: usize,
-    p: &FoldParams,
-    quads: &[(usize, usize)],
-) -> Vec<(usize, usize)> {
-    let sign = orientation(s, nx, ny);
-    quads.iter().copied().filter(|&(i, j)| quad_invalid(s, nx, ny, p, sign, i, j)).collect()
 }
 
 /// Node-wise optimisation where re-embedding cannot help (next to a concave stretch of the
@@ -523,25 +568,70 @@ const SOR_OMEGA: f64 = 1.8;
 
 /// Successive over-relaxation sweeps moving every interior node of `region` towards the mean
 /// of its four neighbours, until no step is longer than 1e-9 of the mean edge.
+///
+/// The sweep is the lexicographic one (node index j·nx + i ascending: the left and lower
+/// neighbours already moved in this sweep, the right and upper ones not yet), computed in
+/// wavefront order ([`wavefront`]): the same numbers, faster.
 fn relax_region(s: &mut [Point2], nx: usize, ny: usize, region: &[bool], sweeps: usize) {
     let tol = 1e-9 * mean_edge(s, nx, ny);
-    let nodes: Vec<usize> = (0..nx * ny)
-        .filter(|&n| region[n] && n % nx > 0 && n % nx < nx - 1 && n / nx > 0 && n / nx < ny - 1)
-        .collect();
+    let nodes = wavefront(nx, ny, |n| region[n]);
     for _ in 0..sweeps {
-        // The longest step, compared squared (no square root per node).
-        let mut moved2: f64 = 0.0;
-        for &n in &nodes {
-            let m =
-                (s[n - 1].coords + s[n + 1].coords + s[n - nx].coords + s[n + nx].coords) * 0.25;
-            let step = (m - s[n].coords) * SOR_OMEGA;
-            moved2 = moved2.max(step.norm_squared());
-            s[n] += step;
+        // The longest step, compared squared (no square root per node), as the maximum of
+        // four running maxima (the maximum does not depend on the order it is taken in; four
+        // keep the comparisons off the critical path).
+        let mut m = [0.0f64; 4];
+        let mut quads = nodes.chunks_exact(4);
+        for q in &mut quads {
+            m[0] = m[0].max(sor_step(s, nx, q[0]));
+            m[1] = m[1].max(sor_step(s, nx, q[1]));
+            m[2] = m[2].max(sor_step(s, nx, q[2]));
+            m[3] = m[3].max(sor_step(s, nx, q[3]));
         }
+        for &n in quads.remainder() {
+            m[0] = m[0].max(sor_step(s, nx, n));
+        }
+        let moved2 = m.iter().fold(0.0f64, |a, &b| a.max(b));
         if moved2.sqrt() <= tol {
             break;
         }
     }
+}
+
+/// One SOR update of node n towards the mean of its four neighbours; the squared step.
+#[inline(always)]
+fn sor_step(s: &mut [Point2], nx: usize, n: usize) -> f64 {
+    let m = (s[n - 1].coords + s[n + 1].coords + s[n - nx].coords + s[n + nx].coords) * 0.25;
+    let step = (m - s[n].coords) * SOR_OMEGA;
+    s[n] += step;
+    step.norm_squared()
+}
+
+/// The interior nodes n = j·nx + i of an nx × ny grid with `keep(n)`, ordered by
+/// anti-diagonal i + j, then by i.
+///
+/// A Gauss–Seidel (or SOR) sweep of the 5-point stencil in lexicographic order reads, at
+/// node (i, j), the new values of (i − 1, j) and (i, j − 1) and the old values of (i + 1, j)
+/// and (i, j + 1). Those are on the diagonals before and after node (i, j)'s, so the sweep in
+/// this order reads the same values and computes exactly the same numbers; but the nodes of
+/// one diagonal do not depend on each other, and the processor overlaps their updates instead
+/// of waiting for each node's result before starting the next (measured on the 33 × 33 fiber
+/// grids of the biceps: the relaxation, most of the untangling's time, about 2× faster).
+pub(crate) fn wavefront(nx: usize, ny: usize, keep: impl Fn(usize) -> bool) -> Vec<usize> {
+    let mut out = Vec::with_capacity(nx * ny);
+    if nx < 3 || ny < 3 {
+        return out;
+    }
+    for d in 2..nx + ny - 3 {
+        let lo = d.saturating_sub(ny - 2).max(1);
+        let hi = (d - 1).min(nx - 2);
+        for i in lo..=hi {
+            let n = (d - i) * nx + i;
+            if keep(n) {
+                out.push(n);
+            }
+        }
+    }
+    out
 }
 
 /// Every maximal run of boundary nodes in `region` (along the boundary cycle, split at the
@@ -610,6 +700,92 @@ mod tests {
 
     fn square(n: usize) -> Vec<Point2> {
         (0..n * n).map(|q| Point2::new((q % n) as f64, (q / n) as f64)).collect()
+    }
+
+    /// The fast orientation is the sequential sum's sign, also for grids of nearly zero area.
+    #[test]
+    fn fast_orientation_is_the_sequential_one() {
+        let n = 9;
+        let mut s = square(n);
+        for flip in [1.0, -1.0] {
+            let g: Vec<Point2> = s.iter().map(|p| Point2::new(flip * p.x, p.y)).collect();
+            assert_eq!(orientation(&g, n, n), sequential_orientation(&g, n, n));
+            assert_eq!(orientation(&g, n, n), flip);
+        }
+        // Rows folded back onto each other: total area zero up to rounding.
+        for q in 0..n * n {
+            let (i, j) = (q % n, q / n);
+            let y = if j < n / 2 { j as f64 } else { (n - 1 - j) as f64 + 1e-13 * i as f64 };
+            s[q] = Point2::new(0.1 * i as f64 + 0.3, 0.7 * y + 0.1);
+        }
+        assert_eq!(orientation(&s, n, n), sequential_orientation(&s, n, n));
+        s[3] = Point2::new(f64::NAN, 0.0);
+        assert_eq!(orientation(&s, n, n), sequential_orientation(&s, n, n));
+    }
+
+    /// The wavefront order lists every interior node once, and every node after its left
+    /// and lower neighbours and before its right and upper ones (what makes the sweep in
+    /// that order the lexicographic sweep).
+    #[test]
+    fn wavefront_order_keeps_the_sweep_dependencies() {
+        for (nx, ny) in [(3, 3), (5, 9), (9, 5), (33, 33), (4, 17)] {
+            let order = wavefront(nx, ny, |_| true);
+            assert_eq!(order.len(), (nx - 2) * (ny - 2));
+            let mut at = vec![usize::MAX; nx * ny];
+            for (q, &n) in order.iter().enumerate() {
+                assert_eq!(at[n], usize::MAX, "node {n} twice");
+                at[n] = q;
+            }
+            for &n in &order {
+                for before in [n - 1, n - nx] {
+                    assert!(at[before] == usize::MAX || at[before] < at[n]);
+                }
+                for after in [n + 1, n + nx] {
+                    assert!(at[after] == usize::MAX || at[after] > at[n]);
+                }
+            }
+            let some = wavefront(nx, ny, |n| n % 3 == 0);
+            assert!(some.iter().all(|&n| n % 3 == 0));
+            assert_eq!(some.len(), order.iter().filter(|&&n| n % 3 == 0).count());
+        }
+    }
+
+    /// The wavefront sweep gives bit for bit the lexicographic sweep's nodes.
+    #[test]
+    fn relaxation_in_wavefront_order_is_the_lexicographic_one() {
+        let (nx, ny) = (13, 11);
+        let mut s: Vec<Point2> = (0..nx * ny)
+            .map(|q| {
+                let (i, j) = ((q % nx) as f64, (q / nx) as f64);
+                Point2::new(i + 0.37 * (1.7 * j + i).sin(), j + 0.29 * (2.3 * i - j).cos())
+            })
+            .collect();
+        let region: Vec<bool> = (0..nx * ny).map(|n| (n * 7) % 5 != 0).collect();
+        let mut lex = s.clone();
+        let tol = 1e-9 * mean_edge(&lex, nx, ny);
+        for _ in 0..200 {
+            let mut moved2: f64 = 0.0;
+            for n in (0..nx * ny).filter(|&n| {
+                region[n] && n % nx > 0 && n % nx < nx - 1 && n / nx > 0 && n / nx < ny - 1
+            }) {
+                let m = (lex[n - 1].coords
+                    + lex[n + 1].coords
+                    + lex[n - nx].coords
+                    + lex[n + nx].coords)
+                    * 0.25;
+                let step = (m - lex[n].coords) * SOR_OMEGA;
+                moved2 = moved2.max(step.norm_squared());
+                lex[n] += step;
+            }
+            if moved2.sqrt() <= tol {
+                break;
+            }
+        }
+        relax_region(&mut s, nx, ny, &region, 200);
+        for (a, b) in s.iter().zip(&lex) {
+            assert_eq!(a.x.to_bits(), b.x.to_bits());
+            assert_eq!(a.y.to_bits(), b.y.to_bits());
+        }
     }
 
     #[test]
