@@ -118,8 +118,8 @@ fn fill_surface(
         if let Some((p, dz)) = prev {
             for c in (0..4).filter(|&c| muscle_corner(c)) {
                 let (at, reach) = follow(&ring, p[c], pts[c], dz);
-                pts[c] = at;
-                window[c] = Some((ring.position(at), reach));
+                pts[c] = between_neighbours(&ring, at, pts[(c + 3) % 4], pts[(c + 1) % 4]);
+                window[c] = Some((ring.position(pts[c]), reach));
             }
         }
         let sections = |pts: &[Point2]| -> Vec<Option<Vec<Point2>>> {
@@ -221,6 +221,35 @@ fn follow(
     let d = (ring.position(target) - a + 0.5 * total).rem_euclid(total) - 0.5 * total;
     let max = CORNER_SLOPE * dz;
     (ring.at(a + d.clamp(-max, max)), max)
+}
+
+/// Smallest share of the arc between a muscle corner's two neighbouring end points (counter-
+/// clockwise `before` → `after`) kept on either side of a followed corner.
+const CORNER_MARGIN: f64 = 0.2;
+
+/// `p` (on `ring`) kept inside the middle of the arc from `before` to `after`: a followed
+/// corner never passes the end point of the interior face next to it (the section between
+/// them would run the wrong way round and the subdomain's ring would cross itself).
+fn between_neighbours(
+    ring: &crate::fibers::fold::Ring,
+    p: Point2,
+    before: Point2,
+    after: Point2,
+) -> Point2 {
+    let total = ring.perimeter();
+    let a = ring.position(before);
+    let rel = |q: Point2| (ring.position(q) - a).rem_euclid(total);
+    let span = rel(after);
+    let (lo, hi) = (CORNER_MARGIN * span, (1.0 - CORNER_MARGIN) * span);
+    let r = rel(p);
+    if (lo..=hi).contains(&r) {
+        p
+    } else {
+        // Outside the arc: back to its nearer end of the middle part.
+        let to_lo = (lo - r).rem_euclid(total);
+        let to_hi = (r - hi).rem_euclid(total);
+        ring.at(a + if to_lo < to_hi { lo } else { hi })
+    }
 }
 
 /// The last level's surface fibers of face `f` (ring order, as in [`fill_surface`]) at sample
