@@ -294,7 +294,7 @@ pub enum Integrator {
     /// error-controlled Dormand–Prince steps of several `step`, at most three fiber element
     /// lengths, inside elements (tolerance 10⁻⁹ of the fiber element length): tracing ~10×
     /// faster; on the biceps 33 × 33 the key fibers differ from RK4's by at most 0.46 % of the
-    /// element length (`bench --fibers 33`). The default of the serial algorithm.
+    /// element length (`bench --fibers 33`). The default of both algorithms.
     #[default]
     Hybrid,
 }

@@ -92,13 +92,13 @@ enum Command {
         /// m: fine fibers interpolated between traced key fibers ((m+1) must divide N−1).
         #[arg(long, default_value_t = 0)]
         fine: usize,
-        /// Streamline integrator: hybrid (the default of the serial algorithm: RK4 at --step
+        /// Streamline integrator: hybrid (the default of both algorithms: RK4 at --step
         /// where a step meets an element face, the surface or an end plane, error-controlled
         /// Dormand–Prince steps of several --step, at most three fiber element lengths, inside
         /// elements — tracing ~10× faster than rk4, within 0.5 % of the element length of its
         /// fibers on the biceps), rk4 (fixed step --step everywhere, the reference), euler (the seed's), or rk45 (alias adaptive: Dormand–Prince 5(4) with steps
         /// that stop at element faces; more accurate across faces than RK4 at h = 0.01, so not
-        /// RK4's fibers; the default of --algorithm parallel).
+        /// RK4's fibers).
         #[arg(long, value_parser = parse_integrator)]
         integrator: Option<Integrator>,
         /// Integration step in surface units (the seed: 0.01).
@@ -631,11 +631,9 @@ fn run(cli: &Cli) -> Result<()> {
                 z_range: [mesh.z_range.0, mesh.z_range.1],
                 fibers: *fibers,
                 fine: *fine,
-                integrator: integrator.unwrap_or(if *algorithm == FiberAlgorithm::Parallel {
-                    Integrator::Rk45
-                } else {
-                    Integrator::Hybrid
-                }),
+                // The spec's default for both algorithms, so a job submitted to the service
+                // traces as the CLI does.
+                integrator: integrator.unwrap_or_default(),
                 step: *step,
                 boundary: *bc,
                 refinement: *refinement,
