@@ -147,12 +147,8 @@ fn fill_surface(
                 continue;
             }
             let mut best = (here, pts[c]);
-            let total = ring.perimeter();
             let in_window = |v: Point2| match window[c] {
-                Some((a, w)) => {
-                    let d = (ring.position(v) - a).rem_euclid(total);
-                    d.min(total - d) <= w
-                }
+                Some((a, w)) => ring.signed_arc(a, ring.position(v)).abs() <= w,
                 None => true,
             };
             for &v in poly.iter().filter(|v| (**v - pts[c]).norm() <= reach && in_window(**v)) {
@@ -216,9 +212,8 @@ fn follow(
     target: Point2,
     dz: f64,
 ) -> (Point2, f64) {
-    let total = ring.perimeter();
     let a = ring.position(prev);
-    let d = (ring.position(target) - a + 0.5 * total).rem_euclid(total) - 0.5 * total;
+    let d = ring.signed_arc(a, ring.position(target));
     let max = CORNER_SLOPE * dz;
     (ring.at(a + d.clamp(-max, max)), max)
 }

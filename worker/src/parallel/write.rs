@@ -258,7 +258,8 @@ fn finish_files(
     let moved = untangle(ctx, &mut full)?;
     if moved > 0 {
         finish.warnings.push(format!(
-            "{moved} fiber points were moved to untangle folded or degenerate cross-section quads"
+            "{moved} fiber points were moved into the cross-section or to untangle folded or \
+             degenerate cross-section quads"
         ));
     }
     if ctx.spec.corner_stretch || moved > 0 {

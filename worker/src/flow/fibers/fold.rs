@@ -245,6 +245,13 @@ impl<'a> Ring<'a> {
         best.1
     }
 
+    /// The shortest signed arc length from arc position `from` to `to` (positive
+    /// counter-clockwise, in [−perimeter/2, perimeter/2)).
+    pub fn signed_arc(&self, from: f64, to: f64) -> f64 {
+        let total = self.perimeter();
+        (to - from + 0.5 * total).rem_euclid(total) - 0.5 * total
+    }
+
     /// The polygon point at arc length s (modulo the perimeter).
     pub fn at(&self, s: f64) -> Point2 {
         let n = self.points.len();
