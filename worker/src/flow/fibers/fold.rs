@@ -280,6 +280,10 @@ pub fn boundary_cycle(nx: usize, ny: usize) -> Vec<usize> {
 /// fixed, convex quads wherever the region's border is convex), and runs of boundary nodes in
 /// the region slide along `ring` to equal arc-length spacing between the run's fixed ends (grid
 /// corners stay). r grows 1, 2, 4, … until the level is valid or the region is the whole grid.
+/// Quads still invalid after that and [`greedy_untangle`] go to [`local_untangle`], once from
+/// the re-embedded level and once from the level as it came; the result with fewer folded
+/// and degenerate quads is kept (measured on the biceps, ℓ = 2, 33 × 33: 844 folded /
+/// 27 degenerate quads left before, 152 / 78 with it; the 31 × 31 file 113 / 7 → 12 / 6).
 /// Nodes outside the regions do not move, so a valid level is returned unchanged.
 pub fn untangle_level(
     s: &mut [Point2],
@@ -337,6 +341,20 @@ pub fn untangle_level(
         r *= 2;
     }
     greedy_untangle(s, nx, ny, p);
+    if !invalid_quads(s, nx, ny, p).is_empty() {
+        // Node-wise untangling of what is left, from here and from the level as it came;
+        // the one with fewer folded and degenerate quads is kept.
+        let mut from_raw = before.clone();
+        local_untangle(s, nx, ny, ring, p);
+        local_untangle(&mut from_raw, nx, ny, ring, p);
+        let left = |x: &[Point2]| {
+            let q = check(x, nx, ny, p, None, false);
+            q.folded_quads + q.degenerate_quads
+        };
+        if left(&from_raw) < left(s) {
+            s.copy_from_slice(&from_raw);
+        }
+    }
     let scale = mean_edge(&before, nx, ny).max(f64::MIN_POSITIVE);
     info.moved = s.iter().zip(&before).filter(|(a, b)| (*a - *b).norm() > 1e-9 * scale).count();
     let q = check(s, nx, ny, p, None, false);
@@ -526,6 +544,301 @@ fn greedy_untangle(s: &mut [Point2], nx: usize, ny: usize, p: &FoldParams) {
             s[n] = best.1;
         }
     }
+}
+
+/// The scaled corner area (≈ the corner sine) every corner of a node's quads is given by
+/// [`local_untangle`]'s projection: well above `min_sine`, so the quads are clearly convex.
+const PROJECT_BETA: f64 = 0.05;
+
+/// Sweeps of [`local_untangle`] at most.
+const LOCAL_SWEEPS: usize = 200;
+
+/// Node-wise untangling of the quads that the re-embedding and [`greedy_untangle`] left
+/// invalid — typically where the section's boundary is reflex (on the biceps at ℓ = 2, the
+/// ridge between the two heads pushing into the muscle at z ≥ 190: the traced fibers next to
+/// it crowd against the surface, and the barycentric embedding of a region whose border is not
+/// convex folds too). Reference/untangling.md, methods 1 and 3:
+/// * every node near an invalid quad (its quads and their neighbours') moves to the nearest
+///   point where each corner of its quads has a scaled area of at least [`PROJECT_BETA`] —
+///   the corner areas det(b, a) are affine in the node, scaled by the corner's current edge
+///   lengths, so this is a projection onto an intersection of half-planes, exact at the feet
+///   and pairwise intersections of their lines — the least move that untangles its star;
+/// * where no such point exists, to the maximiser of the smallest scaled corner area
+///   (Freitag and Plassmann 2000: a linear programme in (x, y, t), exact at its vertices);
+/// * both within the bounding box of the nodes up to [`STAR_BOX`] steps away;
+/// * a boundary node (not a grid corner) slides along `ring` instead, within the middle half
+///   of the arc between its ring neighbours (so the boundary fibers keep their order and no
+///   gap opens), to the sample where its star's smallest corner sine is largest.
+///
+/// A move is kept only if the node's smallest corner sine grows, so no star gets worse; the
+/// sweeps stop when no quad is invalid or nothing moved.
+fn local_untangle(s: &mut [Point2], nx: usize, ny: usize, ring: Option<&Ring>, p: &FoldParams) {
+    let sign = orientation(s, nx, ny);
+    let cycle = boundary_cycle(nx, ny);
+    let mut on_cycle = vec![usize::MAX; nx * ny];
+    for (q, &n) in cycle.iter().enumerate() {
+        on_cycle[n] = q;
+    }
+    for _ in 0..LOCAL_SWEEPS {
+        let bad = invalid_quads(s, nx, ny, p);
+        if bad.is_empty() {
+            return;
+        }
+        let mut nodes = Vec::new();
+        let mut seen = vec![false; nx * ny];
+        for &(qi, qj) in &bad {
+            for j in qj.saturating_sub(1)..(qj + 3).min(ny) {
+                for i in qi.saturating_sub(1)..(qi + 3).min(nx) {
+                    let n = j * nx + i;
+                    let corner = (i == 0 || i == nx - 1) && (j == 0 || j == ny - 1);
+                    let boundary = i == 0 || j == 0 || i == nx - 1 || j == ny - 1;
+                    if !seen[n] && !corner && (!boundary || ring.is_some()) {
+                        seen[n] = true;
+                        nodes.push((i, j));
+                    }
+                }
+            }
+        }
+        let mut moved = false;
+        for &(i, j) in &nodes {
+            let n = j * nx + i;
+            let star = Star::new(s, nx, ny, sign, i, j);
+            let old = s[n];
+            let now = star.worst(s, n, old);
+            let best = match (ring, on_cycle[n]) {
+                (Some(ring), q) if q != usize::MAX => {
+                    let c = cycle.len();
+                    let (a, b) = (s[cycle[(q + c - 1) % c]], s[cycle[(q + 1) % c]]);
+                    slide_maxmin(&star, s, n, ring, a, b)
+                }
+                _ if now >= PROJECT_BETA => None,
+                _ => star.nearest_feasible(s, n, PROJECT_BETA).or_else(|| star.lp_optimum(s, n)),
+            };
+            if let Some((value, at)) = best {
+                if value > now + 1e-12 {
+                    s[n] = at;
+                    moved = true;
+                }
+            }
+        }
+        if !moved {
+            return;
+        }
+    }
+}
+
+/// The corners of the (up to four) quads around node (i, j) whose turn depends on the node:
+/// each as the indices of its previous, own and next node.
+struct Star {
+    corners: Vec<[usize; 3]>,
+    sign: f64,
+    /// Bounding box of the nodes up to [`STAR_BOX`] steps away (the node's moves stay inside).
+    lo: Point2,
+    hi: Point2,
+}
+
+impl Star {
+    fn new(s: &[Point2], nx: usize, ny: usize, sign: f64, i: usize, j: usize) -> Star {
+        let n = j * nx + i;
+        let mut corners = Vec::new();
+        let (mut lo, mut hi) = (s[n], s[n]);
+        for (qi, qj) in [
+            (i.wrapping_sub(1), j.wrapping_sub(1)),
+            (i, j.wrapping_sub(1)),
+            (i.wrapping_sub(1), j),
+            (i, j),
+        ] {
+            if qi >= nx - 1 || qj >= ny - 1 {
+                continue;
+            }
+            let ids = [qj * nx + qi, qj * nx + qi + 1, (qj + 1) * nx + qi + 1, (qj + 1) * nx + qi];
+            for c in 0..4 {
+                let tri = [ids[(c + 3) % 4], ids[c], ids[(c + 1) % 4]];
+                if tri.contains(&n) {
+                    corners.push(tri);
+                }
+            }
+        }
+        for b in j.saturating_sub(STAR_BOX)..(j + STAR_BOX + 1).min(ny) {
+            for a in i.saturating_sub(STAR_BOX)..(i + STAR_BOX + 1).min(nx) {
+                let q = s[b * nx + a];
+                lo = Point2::new(lo.x.min(q.x), lo.y.min(q.y));
+                hi = Point2::new(hi.x.max(q.x), hi.y.max(q.y));
+            }
+        }
+        Star { corners, sign, lo, hi }
+    }
+
+    /// Corner sine of corner `k` with node n at `at` (−1 for a zero edge).
+    fn sine(&self, s: &[Point2], n: usize, at: Point2, k: usize) -> f64 {
+        let pos = |m: usize| if m == n { at } else { s[m] };
+        let [a, c, b] = self.corners[k];
+        let (u, w) = (pos(a) - pos(c), pos(b) - pos(c));
+        let l = u.norm() * w.norm();
+        if l > 0.0 { self.sign * cross2(w, u) / l } else { -1.0 }
+    }
+
+    /// Smallest corner sine of the star with node n at `at`.
+    fn worst(&self, s: &[Point2], n: usize, at: Point2) -> f64 {
+        (0..self.corners.len()).map(|k| self.sine(s, n, at, k)).fold(f64::INFINITY, f64::min)
+    }
+
+    /// The corner areas as affine functions g·x + h of the node's position x, each scaled by
+    /// its edge lengths at the node's current position.
+    fn affine(&self, s: &[Point2], n: usize) -> Vec<(crate::geom::Vector2, f64)> {
+        let p0 = s[n];
+        let area = |k: usize, at: Point2| {
+            let pos = |m: usize| if m == n { at } else { s[m] };
+            let [a, c, b] = self.corners[k];
+            let (u, w) = (pos(a) - pos(c), pos(b) - pos(c));
+            self.sign * cross2(w, u)
+        };
+        let h = ((self.hi - self.lo).norm()).max(f64::MIN_POSITIVE);
+        (0..self.corners.len())
+            .map(|k| {
+                let [a, c, b] = self.corners[k];
+                let len = |m: usize, o: usize| (s[m] - s[o]).norm().max(1e-3 * h);
+                let scale = 1.0 / (len(a, c) * len(b, c));
+                let f0 = area(k, p0);
+                let gx = (area(k, p0 + crate::geom::Vector2::new(h, 0.0)) - f0) / h;
+                let gy = (area(k, p0 + crate::geom::Vector2::new(0.0, h)) - f0) / h;
+                let g = crate::geom::Vector2::new(gx, gy) * scale;
+                (g, f0 * scale - g.dot(&p0.coords))
+            })
+            .collect()
+    }
+
+    /// The point nearest to the node's position where every scaled corner area is at least
+    /// `beta` (a projection onto an intersection of half-planes, found among the feet and
+    /// pairwise intersections of their lines), inside the box; `None` if there is none.
+    fn nearest_feasible(&self, s: &[Point2], n: usize, beta: f64) -> Option<(f64, Point2)> {
+        let f = self.affine(s, n);
+        let p0 = s[n];
+        let e = 1e-9 * (self.hi - self.lo).norm();
+        let ok = |x: Point2| {
+            x.x >= self.lo.x - e
+                && x.x <= self.hi.x + e
+                && x.y >= self.lo.y - e
+                && x.y <= self.hi.y + e
+                && f.iter().all(|(g, h)| g.dot(&x.coords) + h >= beta * (1.0 - 1e-9))
+        };
+        let mut best: Option<(f64, Point2)> = None;
+        let mut consider = |x: Point2| {
+            if x.x.is_finite() && x.y.is_finite() && ok(x) {
+                let d = (x - p0).norm_squared();
+                if best.is_none_or(|b| d < b.0) {
+                    best = Some((d, x));
+                }
+            }
+        };
+        consider(p0);
+        let line = |k: usize| (f[k].0, beta - f[k].1); // g·x = r
+        for k in 0..f.len() {
+            let (g, r) = line(k);
+            let gg = g.norm_squared();
+            if gg > 1e-300 {
+                consider(p0 + g * ((r - g.dot(&p0.coords)) / gg));
+            }
+            for l in k + 1..f.len() {
+                let (g2, r2) = line(l);
+                let det = g.x * g2.y - g.y * g2.x;
+                if det.abs() > 1e-300 {
+                    consider(Point2::new((r * g2.y - g.y * r2) / det, (g.x * r2 - r * g2.x) / det));
+                }
+            }
+        }
+        best.map(|(_, x)| (self.worst(s, n, x), x))
+    }
+
+    /// The maximiser of the smallest scaled corner area inside the box, found among the
+    /// vertices of the linear programme; with its true smallest corner sine.
+    fn lp_optimum(&self, s: &[Point2], n: usize) -> Option<(f64, Point2)> {
+        let f = self.affine(s, n);
+        let value =
+            |x: Point2| f.iter().map(|(g, h)| g.dot(&x.coords) + h).fold(f64::INFINITY, f64::min);
+        let inside = |x: Point2| {
+            let e = 1e-9 * (self.hi - self.lo).norm();
+            x.x >= self.lo.x - e
+                && x.x <= self.hi.x + e
+                && x.y >= self.lo.y - e
+                && x.y <= self.hi.y + e
+        };
+        let mut cands = vec![
+            s[n],
+            self.lo,
+            self.hi,
+            Point2::new(self.lo.x, self.hi.y),
+            Point2::new(self.hi.x, self.lo.y),
+        ];
+        let m = f.len();
+        for k in 0..m {
+            for l in k + 1..m {
+                // Line (g_k − g_l)·x = h_l − h_k.
+                let (d, r) = (f[k].0 - f[l].0, f[l].1 - f[k].1);
+                for e in l + 1..m {
+                    let (d2, r2) = (f[k].0 - f[e].0, f[e].1 - f[k].1);
+                    let det = d.x * d2.y - d.y * d2.x;
+                    if det.abs() > 1e-300 {
+                        cands.push(Point2::new(
+                            (r * d2.y - d.y * r2) / det,
+                            (d.x * r2 - r * d2.x) / det,
+                        ));
+                    }
+                }
+                for x in [self.lo.x, self.hi.x] {
+                    if d.y.abs() > 1e-300 {
+                        cands.push(Point2::new(x, (r - d.x * x) / d.y));
+                    }
+                }
+                for y in [self.lo.y, self.hi.y] {
+                    if d.x.abs() > 1e-300 {
+                        cands.push(Point2::new((r - d.y * y) / d.x, y));
+                    }
+                }
+            }
+        }
+        let best = cands
+            .into_iter()
+            .filter(|x| x.x.is_finite() && x.y.is_finite() && inside(*x))
+            .map(|x| (value(x), x))
+            .fold(None, |acc: Option<(f64, Point2)>, c| match acc {
+                Some(a) if a.0 >= c.0 => Some(a),
+                _ => Some(c),
+            })?;
+        Some((self.worst(s, n, best.1), best.1))
+    }
+}
+
+/// Index reach of the box a node's move in [`local_untangle`] stays in.
+const STAR_BOX: usize = 2;
+
+/// Sample intervals of a sliding boundary node's arc.
+const SLIDE_SAMPLES: usize = 32;
+
+/// The position on `ring` in the middle half of the arc between the boundary node's ring
+/// neighbours `a` and `b` (counter-clockwise) with the largest smallest corner sine of the
+/// node's star, among [`SLIDE_SAMPLES`] + 1 equidistant samples.
+fn slide_maxmin(
+    star: &Star,
+    s: &[Point2],
+    n: usize,
+    ring: &Ring,
+    a: Point2,
+    b: Point2,
+) -> Option<(f64, Point2)> {
+    let total = ring.perimeter();
+    let sa = ring.position(a);
+    let span = (ring.position(b) - sa).rem_euclid(total);
+    if span <= 0.0 {
+        return None;
+    }
+    (0..=SLIDE_SAMPLES)
+        .map(|q| ring.at(sa + span * (0.25 + 0.5 * q as f64 / SLIDE_SAMPLES as f64)))
+        .map(|x| (star.worst(s, n, x), x))
+        .fold(None, |acc: Option<(f64, Point2)>, c| match acc {
+            Some(a) if a.0 >= c.0 => Some(a),
+            _ => Some(c),
+        })
 }
 
 /// Quads (i, j) that are folded, degenerate, or have a corner below `min_sine`.
@@ -866,5 +1179,37 @@ mod tests {
         for &node in &cycle {
             assert!((s[node].coords.norm() - 1.0).abs() < 1e-3, "on the ring");
         }
+    }
+
+    /// The node-wise untangling moves only the nodes of the folded stars, by the least that
+    /// makes them convex: a 9 × 9 grid with three interior nodes of one column pushed across
+    /// their neighbours (fibers crowding against a ridge) ends valid, and every node two or
+    /// more steps from a folded quad stays where it was.
+    #[test]
+    fn local_untangling_moves_only_the_folded_stars() {
+        let n = 9;
+        let mut s = square(n);
+        for j in 3..6 {
+            s[j * n + 4] = Point2::new(5.3, j as f64 + 0.1);
+        }
+        let p = FoldParams::default();
+        let bad = invalid_quads(&s, n, n, &p);
+        assert!(!bad.is_empty());
+        let before = s.clone();
+        local_untangle(&mut s, n, n, None, &p);
+        assert!(invalid_quads(&s, n, n, &p).is_empty(), "{:?}", invalid_quads(&s, n, n, &p));
+        for j in 0..n {
+            for i in 0..n {
+                let far = bad
+                    .iter()
+                    .all(|&(qi, qj)| i + 2 < qi || i > qi + 3 || j + 2 < qj || j > qj + 3);
+                if far {
+                    assert_eq!(s[j * n + i], before[j * n + i], "node ({i}, {j}) moved");
+                }
+            }
+        }
+        // The moved nodes' corners are clearly convex, not just barely.
+        let q = check_level(&s, n, n, &p, None);
+        assert!(q.is_valid() && q.min_corner_angle_deg > 1.0, "{q:?}");
     }
 }
