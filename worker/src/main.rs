@@ -408,6 +408,29 @@ struct MeshArgs {
     /// Unix time for the .bin header (default: SOURCE_DATE_EPOCH or now).
     #[arg(long)]
     timestamp: Option<i64>,
+    /// Mesh a periodic B-spline fit of the surface instead of the surface itself, with
+    /// RINGS×POINTS data points (e.g. 20x12; the seed's fit is 12x9), fitted over the z-range
+    /// extended by 2 units at each end — as the original's pipeline does before its parallel
+    /// runs (process_meshes_biceps.sh step 6). Smooth cross-sections give more even fibers;
+    /// the fit deviates from the surface (its report says by how much: `spline` command).
+    #[arg(long, value_parser = parse_spline)]
+    spline: Option<(usize, usize)>,
+}
+
+/// `RINGSxPOINTS` of `--spline`, each within the fit's limits.
+fn parse_spline(s: &str) -> Result<(usize, usize), String> {
+    use myomesh_proto::spec::limits::{SPLINE_POINTS, SPLINE_RINGS};
+    let (r, p) = s
+        .split_once(['x', 'X'])
+        .ok_or_else(|| format!("{s:?}: expected RINGSxPOINTS, e.g. 20x12"))?;
+    let num = |v: &str, what: &str, (lo, hi): (usize, usize)| {
+        v.trim()
+            .parse::<usize>()
+            .ok()
+            .filter(|n| (lo..=hi).contains(n))
+            .ok_or_else(|| format!("{s:?}: {what} must be a whole number from {lo} to {hi}"))
+    };
+    Ok((num(r, "RINGS", SPLINE_RINGS)?, num(p, "POINTS", SPLINE_POINTS)?))
 }
 
 /// `BOTTOM:TOP` as the pipeline's `(bottom, top)`.
@@ -525,6 +548,12 @@ impl MeshArgs {
             seed: self.seed,
         };
         spec.output.timestamp = self.timestamp;
+        spec.spline = self.spline.map(|(rings, points)| myomesh_proto::spec::SplineSpec {
+            z_range: [self.z_range.0 - 2.0, self.z_range.1 + 2.0],
+            rings,
+            points,
+            ..Default::default()
+        });
         spec
     }
 }

@@ -152,3 +152,27 @@ fn bad_fiber_options() {
     assert!(e.contains("--fine 2:") && e.contains("one of 0, 1, 3"), "{e}");
     assert!(!e.contains("fibers.fine"), "{e}");
 }
+
+/// `--spline RINGSxPOINTS`: a value outside the fit's limits or not of that form is a usage
+/// error naming the limit; a fit extending past the surface is refused saying where the
+/// surface ends; a good one meshes the fit and says how far it is from the surface.
+#[test]
+fn spline_option() {
+    let dir = Scratch::new("spline-option");
+    let s = data("biceps_full.stl");
+    for bad in ["3x12", "20", "20xabc"] {
+        let o = mesh(s.to_str().unwrap(), &["--z-range", "72:220", "--spline", bad], &dir);
+        assert_eq!(code(&o), 2, "--spline {bad}");
+        let err = stderr(&o);
+        assert!(err.contains("RINGSxPOINTS") || err.contains("must be a whole number"), "{err}");
+        assert!(!err.contains("panicked"), "{err}");
+    }
+    let err = fails_with(
+        &mesh(s.to_str().unwrap(), &["--z-range", "1:343", "--spline", "12x9"], &dir),
+        1,
+    );
+    assert!(err.contains("spans z ∈ [0, 344"), "{err}");
+    let o = mesh(s.to_str().unwrap(), &["--z-range", "72:220", "--spline", "20x12"], &dir);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert!(stderr(&o).contains("spline fit of z ∈ [70, 222]"), "{}", stderr(&o));
+}
