@@ -553,6 +553,9 @@ const PROJECT_BETA: f64 = 0.05;
 /// Sweeps of [`local_untangle`] at most.
 const LOCAL_SWEEPS: usize = 200;
 
+/// Sweeps of [`local_untangle`] without fewer invalid quads after which it stops.
+const LOCAL_PATIENCE: usize = 20;
+
 /// Node-wise untangling of the quads that the re-embedding and [`greedy_untangle`] left
 /// invalid — typically where the section's boundary is reflex (on the biceps at ℓ = 2, the
 /// ridge between the two heads pushing into the muscle at z ≥ 190: the traced fibers next to
@@ -571,7 +574,8 @@ const LOCAL_SWEEPS: usize = 200;
 ///   gap opens), to the sample where its star's smallest corner sine is largest.
 ///
 /// A move is kept only if the node's smallest corner sine grows, so no star gets worse; the
-/// sweeps stop when no quad is invalid or nothing moved.
+/// sweeps stop when no quad is invalid, nothing moved, or [`LOCAL_PATIENCE`] sweeps went by
+/// without fewer invalid quads.
 fn local_untangle(s: &mut [Point2], nx: usize, ny: usize, ring: Option<&Ring>, p: &FoldParams) {
     let sign = orientation(s, nx, ny);
     let cycle = boundary_cycle(nx, ny);
@@ -579,10 +583,20 @@ fn local_untangle(s: &mut [Point2], nx: usize, ny: usize, ring: Option<&Ring>, p
     for (q, &n) in cycle.iter().enumerate() {
         on_cycle[n] = q;
     }
+    let (mut fewest, mut stalled) = (usize::MAX, 0);
     for _ in 0..LOCAL_SWEEPS {
         let bad = invalid_quads(s, nx, ny, p);
         if bad.is_empty() {
             return;
+        }
+        // Sweeps that stop removing invalid quads are not worth their cost.
+        if bad.len() < fewest {
+            (fewest, stalled) = (bad.len(), 0);
+        } else {
+            stalled += 1;
+            if stalled >= LOCAL_PATIENCE {
+                return;
+            }
         }
         let mut nodes = Vec::new();
         let mut seen = vec![false; nx * ny];
