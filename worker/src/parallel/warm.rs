@@ -174,6 +174,11 @@ fn fill(v: &mut [f64], nx: usize, ny: usize) {
 /// block's node positions, `parent` the previous level's potential if this rank held a
 /// subdomain there. Returns the parent's potential at `nodes` (NaN where it has none), or
 /// `None` if the message from the parent was malformed. Collective on the level's ranks.
+///
+/// The parent sends its potential (mesh and values, [`field_to_bytes`]) to its children and
+/// every child interpolates at its own nodes: the same numbers as the parent interpolating
+/// for all of them, but in parallel (ℓ = 1 on the biceps: rank 0 located all 8 × 29 189
+/// nodes in 0.3 s of CPU while the other ranks waited).
 pub fn from_parent(
     comm: &dyn Comm,
     level: usize,
@@ -184,41 +189,59 @@ pub fn from_parent(
 ) -> Option<Vec<f64>> {
     let me = comm.rank();
     let up = parent_rank(level, me);
-    let flat: Vec<f64> = nodes.iter().flat_map(|p| [p.x, p.y, p.z]).collect();
-    // Child → parent: the positions, and the grid's row lengths.
-    let mut msg = vec![nx as f64, ny as f64];
-    msg.extend(&flat);
     let children: Vec<usize> = match parent {
         Some(_) => (0..comm.size()).filter(|&q| q != me && parent_rank(level, q) == me).collect(),
         None => Vec::new(),
     };
-    let outgoing = if up == me { Vec::new() } else { vec![(up, f64s_to_bytes(&msg))] };
-    let got = comm.exchange(tags::WARM, &outgoing, &children);
-    // Parent → child: the interpolated values.
     let field = parent.map(|l| &l.potential);
-    let replies: Vec<(usize, Vec<u8>)> = children
-        .iter()
-        .zip(&got)
-        .map(|(&q, bytes)| {
-            let v = bytes_to_f64s(bytes);
-            let values = match (field, v.get(..2)) {
-                (Some(f), Some(&[cx, cy])) => {
-                    let pts: Vec<Point3> =
-                        v[2..].chunks_exact(3).map(|c| Point3::new(c[0], c[1], c[2])).collect();
-                    interpolate(f, &pts, cx as usize, cy as usize)
-                }
-                _ => Vec::new(),
-            };
-            (q, f64s_to_bytes(&values))
-        })
-        .collect();
+    let message = field.map(field_to_bytes).unwrap_or_default();
+    let outgoing: Vec<(usize, Vec<u8>)> = children.iter().map(|&q| (q, message.clone())).collect();
     let from = if up == me { Vec::new() } else { vec![up] };
-    let back = comm.exchange(tags::WARM, &replies, &from);
-    let values = match back.first() {
-        Some(bytes) => bytes_to_f64s(bytes),
+    let got = comm.exchange(tags::WARM, &outgoing, &from);
+    let values = match got.first() {
+        Some(bytes) => interpolate(&field_from_bytes(bytes)?, nodes, nx, ny),
         None => interpolate(field?, nodes, nx, ny),
     };
     (values.len() == nodes.len()).then_some(values)
+}
+
+/// A potential as little-endian f64s: nx, ny, nz, the element (1: Q1, 2: Q2), the nodes
+/// (x, y, z each) and the values. The solve info is not sent.
+fn field_to_bytes(f: &Potential) -> Vec<u8> {
+    let m = &f.mesh;
+    let order = match f.element {
+        Element::Q1 => 1.0,
+        Element::Q2 => 2.0,
+    };
+    let mut v = vec![m.nx as f64, m.ny as f64, m.nz as f64, order];
+    v.extend(m.nodes.iter().flat_map(|p| [p.x, p.y, p.z]));
+    v.extend(&f.values);
+    f64s_to_bytes(&v)
+}
+
+/// The inverse of [`field_to_bytes`]; `None` if the message is malformed.
+fn field_from_bytes(bytes: &[u8]) -> Option<Potential> {
+    let v = bytes_to_f64s(bytes);
+    let head = v.get(..4)?;
+    let (nx, ny, nz) = (head[0] as usize, head[1] as usize, head[2] as usize);
+    let element = if head[3] == 1.0 {
+        Element::Q1
+    } else if head[3] == 2.0 {
+        Element::Q2
+    } else {
+        return None;
+    };
+    let count = nx * ny * nz;
+    if v.len() != 4 + 4 * count {
+        return None;
+    }
+    let nodes = v[4..4 + 3 * count].chunks_exact(3).map(|c| Point3::new(c[0], c[1], c[2])).collect();
+    Some(Potential {
+        mesh: crate::stack::HexMesh { nx, ny, nz, nodes },
+        element,
+        values: v[4 + 3 * count..].to_vec(),
+        info: Default::default(),
+    })
 }
 
 #[cfg(test)]
@@ -243,6 +266,17 @@ mod tests {
         for (p, v) in fine.nodes.iter().zip(&got) {
             assert!((v - f(p)).abs() < 1e-9, "{p:?}: {v} vs {}", f(p));
         }
+    }
+
+    #[test]
+    fn a_field_survives_its_message() {
+        let mesh = laplace::distorted_box([3, 2, 4], [1.0, 1.0, 2.0], 0.1);
+        let values: Vec<f64> = (0..mesh.nodes.len()).map(|i| i as f64 * 0.25).collect();
+        let field =
+            Potential { mesh, element: Element::Q2, values, info: Default::default() };
+        let back = field_from_bytes(&field_to_bytes(&field)).unwrap();
+        assert_eq!((back.mesh, back.element, back.values), (field.mesh, field.element, field.values));
+        assert!(field_from_bytes(&[0; 8]).is_none());
     }
 
     #[test]

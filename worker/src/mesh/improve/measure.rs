@@ -69,26 +69,103 @@ pub struct PatchState {
 /// [`PatchState`] of node (i, j)'s patch.
 pub fn patch_state(p: &[Point2], n: usize, i: usize, j: usize) -> PatchState {
     let mut s = PatchState { bad: 0, min_alpha: f64::INFINITY, min_sine: f64::INFINITY };
-    for (qi, qj) in quads_around(n, i, j) {
-        let c = quad_corners(p, n, qi, qj);
-        let a = corner_jacobians(&c);
-        let sn = corner_sines(&c);
-        if a.iter().any(|&x| x <= 0.0) || sn.iter().any(|&x| x <= 0.0) {
-            s.bad += 1;
-        }
-        s.min_alpha = a.iter().copied().fold(s.min_alpha, f64::min);
-        s.min_sine = sn.iter().copied().fold(s.min_sine, f64::min);
-    }
+    for_quads_around(n, i, j, |qi, qj| {
+        add_to_state(&mut s, &QuadCorners::of(&quad_corners(p, n, qi, qj)));
+    });
     s
 }
 
 /// Σ η_δ^2 over the corners of node (i, j)'s patch (squared to weight the worst corners).
 pub fn patch_shape_energy(p: &[Point2], n: usize, i: usize, j: usize, delta: f64) -> f64 {
-    quads_around(n, i, j)
-        .map(|(qi, qj)| {
-            corner_shapes(&quad_corners(p, n, qi, qj), delta).iter().map(|e| e * e).sum::<f64>()
-        })
-        .sum()
+    patch_state_and_energy(p, n, i, j, delta).1
+}
+
+/// [`patch_state`] and [`patch_shape_energy`] in one pass over the patch (the quality pass
+/// scores every trial position by both): bit for bit the same numbers as the two.
+pub fn patch_state_and_energy(
+    p: &[Point2],
+    n: usize,
+    i: usize,
+    j: usize,
+    delta: f64,
+) -> (PatchState, f64) {
+    let mut s = PatchState { bad: 0, min_alpha: f64::INFINITY, min_sine: f64::INFINITY };
+    let mut energy = -0.0;
+    let dd = 4.0 * delta * delta;
+    for_quads_around(n, i, j, |qi, qj| {
+        let q = QuadCorners::of(&quad_corners(p, n, qi, qj));
+        add_to_state(&mut s, &q);
+        let mut e = -0.0;
+        for k in 0..4 {
+            let a = q.alpha[k];
+            let h = 0.5 * (a + (a * a + dd).sqrt());
+            let eta = q.sq[k] / (2.0 * h.max(f64::MIN_POSITIVE));
+            e += eta * eta;
+        }
+        energy += e;
+    });
+    (s, energy)
+}
+
+/// The corner values of one quad with each edge's length computed once: the same numbers
+/// as [`corner_jacobians`], [`corner_sines`] and the numerators of [`corner_shapes`]
+/// (corner k's second edge p(k−1) − p(k) is edge k − 1 reversed: the same length bits).
+struct QuadCorners {
+    alpha: [f64; 4],
+    sine: [f64; 4],
+    /// |e1|² + |e2|² of every corner.
+    sq: [f64; 4],
+}
+
+impl QuadCorners {
+    #[inline]
+    fn of(c: &[Point2; 4]) -> QuadCorners {
+        let e: [crate::geom::Vector2; 4] = std::array::from_fn(|k| c[(k + 1) % 4] - c[k]);
+        let len: [f64; 4] = std::array::from_fn(|k| e[k].norm());
+        let len2: [f64; 4] = std::array::from_fn(|k| e[k].norm_squared());
+        let mut q = QuadCorners { alpha: [0.0; 4], sine: [0.0; 4], sq: [0.0; 4] };
+        for k in 0..4 {
+            let b = (k + 3) % 4;
+            let a = cross2(e[k], c[b] - c[k]);
+            let l = len[k] * len[b];
+            q.alpha[k] = a;
+            q.sine[k] = if l > 0.0 { a / l } else { -1.0 };
+            q.sq[k] = len2[k] + len2[b];
+        }
+        q
+    }
+}
+
+#[inline]
+fn add_to_state(s: &mut PatchState, q: &QuadCorners) {
+    if q.alpha.iter().any(|&x| x <= 0.0) || q.sine.iter().any(|&x| x <= 0.0) {
+        s.bad += 1;
+    }
+    s.min_alpha = q.alpha.iter().copied().fold(s.min_alpha, f64::min);
+    s.min_sine = q.sine.iter().copied().fold(s.min_sine, f64::min);
+}
+
+/// Calls `f(qi, qj)` for the quads of [`quads_around`], in its order, without the iterator
+/// adaptors (the quality pass evaluates patches millions of times).
+#[inline]
+fn for_quads_around(n: usize, i: usize, j: usize, mut f: impl FnMut(usize, usize)) {
+    let (i0, i1) = (i > 0, i + 1 < n);
+    if j > 0 {
+        if i0 {
+            f(i - 1, j - 1);
+        }
+        if i1 {
+            f(i, j - 1);
+        }
+    }
+    if j + 1 < n {
+        if i0 {
+            f(i - 1, j);
+        }
+        if i1 {
+            f(i, j);
+        }
+    }
 }
 
 /// Smallest corner sine of quad (i, j).
@@ -121,3 +198,4 @@ pub fn patch_size(p: &[Point2], n: usize, i: usize, j: usize) -> f64 {
     }
     if c == 0 { 0.0 } else { s / c as f64 }
 }
+

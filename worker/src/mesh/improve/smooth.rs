@@ -16,7 +16,7 @@
 // `!(x > y)` is deliberate: unlike `x <= y` it also rejects NaN.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
-use super::measure::{PatchState, patch_shape_energy, patch_size, patch_state};
+use super::measure::{PatchState, patch_size, patch_state_and_energy};
 use super::slide::Slider;
 use crate::geom::{Point2, Vector2};
 
@@ -64,12 +64,8 @@ struct Score {
 }
 
 fn score(p: &[Point2], n: usize, i: usize, j: usize, target: f64, delta: f64) -> Score {
-    let state = patch_state(p, n, i, j);
-    Score {
-        state,
-        capped: state.min_sine.min(target),
-        energy: patch_shape_energy(p, n, i, j, delta),
-    }
+    let (state, energy) = patch_state_and_energy(p, n, i, j, delta);
+    Score { state, capped: state.min_sine.min(target), energy }
 }
 
 /// Whether `b` may replace `a`: not worse in invalid count or smallest sine, and better by the
