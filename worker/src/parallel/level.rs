@@ -254,6 +254,10 @@ fn refine_border(ctx: &Context, parent: &Border) -> Result<Border, String> {
 /// fixed and smoothed, stacked.
 /// Folds left with the border fixed are repaired with the subdomain's own surface nodes free
 /// ([`repair::unfold_slice`]); where those move, `border` follows the mesh.
+///
+/// The slices are independent (each seeded by its global index), so at level 0, where this
+/// rank works alone and the others wait, they are meshed on [`level0_threads`] threads: the
+/// same bits as one after the other.
 fn mesh_slices(ctx: &Context, place: Place, border: &mut Border) -> Result<HexMesh, String> {
     let own = repair::own_surface_nodes(border);
     let (n, nz) = (border.n, border.z.len());
@@ -261,19 +265,90 @@ fn mesh_slices(ctx: &Context, place: Place, border: &mut Border) -> Result<HexMe
     // The slices are meshed without improvement, which then runs with the boundary nodes
     // fixed: they are the border points shared with the neighbouring subdomains (the
     // serial mesher lets them slide along the ring, which would break conformity).
-    let sp = SliceParams {
-        method: ctx.mesh.triangulation,
-        domain: ctx.mesh.domain,
-        n,
-        improve: SliceImprove::None,
-        params: &params,
+    let job = SliceJob {
+        sp: SliceParams {
+            method: ctx.mesh.triangulation,
+            domain: ctx.mesh.domain,
+            n,
+            improve: SliceImprove::None,
+            params: &params,
+        },
+        own: &own,
+        seed: ctx.mesh.seed,
+        improve: ctx.spec.improve_mesh,
+        untangle: ctx.mesh.untangle,
+        first_k: place.z * (nz - 1),
     };
-    let mut grids = Vec::with_capacity(border.z.len());
-    for (k, (ring, &z)) in border.rings.iter_mut().zip(&border.z).enumerate() {
-        let br = BoundaryRing { index: k, z, points: ring.clone() };
+    // The cross-sections come from the context's cache, which is not shared between threads.
+    let sections = if job.improve || job.untangle {
+        border.z.iter().map(|&z| ctx.section(z).map(Some)).collect::<Result<Vec<_>, _>>()?
+    } else {
+        vec![None; nz]
+    };
+    let threads = if place.level == 0 { level0_threads() } else { 1 };
+    let per = nz.div_ceil(threads.max(1));
+    let rings = &border.rings;
+    let results: Vec<Result<(Vec<Point2>, Vec<Point2>), String>> = if threads <= 1 {
+        (0..nz).map(|k| job.mesh(k, &rings[k], border.z[k], sections[k].as_deref())).collect()
+    } else {
+        std::thread::scope(|scope| {
+            let handles: Vec<_> = (0..nz)
+                .step_by(per)
+                .map(|k0| {
+                    let (job, sections, zs) = (&job, &sections, &border.z);
+                    scope.spawn(move || {
+                        (k0..(k0 + per).min(nz))
+                            .map(|k| job.mesh(k, &rings[k], zs[k], sections[k].as_deref()))
+                            .collect::<Vec<_>>()
+                    })
+                })
+                .collect();
+            handles.into_iter().flat_map(|h| h.join().expect("a slice thread panicked")).collect()
+        })
+    };
+    let mut grids = Vec::with_capacity(nz);
+    for (ring, r) in border.rings.iter_mut().zip(results) {
+        let (points, new_ring) = r?;
+        *ring = new_ring;
+        grids.push(points);
+    }
+    HexMesh::from_slices(n, &grids, &border.z).map_err(|e| e.to_string())
+}
+
+/// Threads for the level-0 slices: the machine's parallelism (at most 8), as the other ranks
+/// wait for level 0; `MYOMESH_LEVEL0_THREADS` overrides it (1: one after the other).
+fn level0_threads() -> usize {
+    std::env::var("MYOMESH_LEVEL0_THREADS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |p| p.get().min(8)))
+}
+
+/// What meshing one slice of a subdomain needs (plain data: shared between threads).
+struct SliceJob<'a> {
+    sp: SliceParams<'a>,
+    own: &'a [bool],
+    seed: u64,
+    improve: bool,
+    untangle: bool,
+    /// The global index of the subdomain's first slice.
+    first_k: usize,
+}
+
+impl SliceJob<'_> {
+    /// Slice `k` of the subdomain: its grid points and its ring after the repairs.
+    fn mesh(
+        &self,
+        k: usize,
+        ring: &[Point2],
+        z: f64,
+        section: Option<&[Point2]>,
+    ) -> Result<(Vec<Point2>, Vec<Point2>), String> {
+        let (sp, n) = (&self.sp, self.sp.n);
+        let br = BoundaryRing { index: k, z, points: ring.to_vec() };
         // A subdomain slice need not be star-shaped: where the centre fan does not exist, the
         // constrained Delaunay triangulation takes over for that slice.
-        let g = match pipeline::mesh_slice(&br, &sp) {
+        let g = match pipeline::mesh_slice(&br, sp) {
             Ok(g) => g,
             Err(e) if sp.method == Triangulation::Fan => {
                 let cdt = SliceParams { method: Triangulation::Cdt, ..sp.clone() };
@@ -281,34 +356,35 @@ fn mesh_slices(ctx: &Context, place: Place, border: &mut Border) -> Result<HexMe
             }
             Err(e) => return Err(e.to_string()),
         };
-        let mut g = g;
+        let mut points = g.points;
         // Seeded by the global slice index: the slice shared with the z-neighbour (this
         // subdomain's top, its bottom) is meshed identically on both ranks.
-        let global_k = place.z * (nz - 1) + k;
+        let global_k = self.first_k + k;
         // With the border fixed, the constrained quality pass (off in the serial mesher, where
         // boundary nodes slide) lowers the fibers' angle variance: ℓ = 1 on the biceps,
         // 17 × 17: 0.162 with 8 sweeps, 0.194 without.
+        let base = &sp.params.improve;
         let ip = ImproveParams {
-            seed: ctx.mesh.seed.wrapping_add(global_k as u64),
-            quality: improve::QualityParams { sweeps: 8, ..params.improve.quality.clone() },
-            ..params.improve.clone()
+            seed: self.seed.wrapping_add(global_k as u64),
+            quality: improve::QualityParams { sweeps: 8, ..base.quality.clone() },
+            ..base.clone()
         };
-        if ctx.spec.improve_mesh {
-            improve::untangle_on_ring(&mut g.points, n, None, ctx.mesh.domain, &ip);
-            improve::improve_on_ring(&mut g.points, n, None, ctx.mesh.domain, &ip);
-        } else if ctx.mesh.untangle {
-            improve::untangle_on_ring(&mut g.points, n, None, ctx.mesh.domain, &ip);
+        if self.improve {
+            improve::untangle_on_ring(&mut points, n, None, sp.domain, &ip);
+            improve::improve_on_ring(&mut points, n, None, sp.domain, &ip);
+        } else if self.untangle {
+            improve::untangle_on_ring(&mut points, n, None, sp.domain, &ip);
         }
-        if ctx.spec.improve_mesh || ctx.mesh.untangle {
-            repair::unfold_slice(&mut g.points, n, &own, &ctx.section(z)?, &ip.untangle);
+        let mut ring = ring.to_vec();
+        if let Some(section) = section {
+            repair::unfold_slice(&mut points, n, self.own, section, &ip.untangle);
             for (b, p) in ring.iter_mut().enumerate() {
                 let (i, j) = border::ring_node(n, b);
-                *p = g.points[j * n + i];
+                *p = points[j * n + i];
             }
         }
-        grids.push(g.points);
+        Ok((points, ring))
     }
-    HexMesh::from_slices(n, &grids, &border.z).map_err(|e| e.to_string())
 }
 
 /// Hexahedra between valid slices can still invert where consecutive slices shear against
