@@ -390,53 +390,60 @@ fn mean_edge_length(points: &[Point2], n: usize) -> f64 {
     s / (2 * n * (n - 1)) as f64
 }
 
-/// The angle at node (i, j) between the edges to (i+a.0, j+a.1) and (i+b.0, j+b.1), if both exist.
-fn angle(
-    points: &[Point2],
-    n: usize,
-    i: usize,
-    j: usize,
-    a: (isize, isize),
-    b: (isize, isize),
-) -> Option<f64> {
-    let at = |d: (isize, isize)| {
-        let (x, y) = (i as isize + d.0, j as isize + d.1);
-        (x >= 0 && y >= 0 && (x as usize) < n && (y as usize) < n)
-            .then(|| points[y as usize * n + x as usize])
-    };
-    let p = points[j * n + i];
-    let (u, v) = (at(a)? - p, at(b)? - p);
-    let d = u.norm() * v.norm();
-    Some(if d > 0.0 { (u.dot(&v) / d).clamp(-1.0, 1.0).acos() } else { 0.0 })
+/// The angle between `u` and `v` whose lengths are `lu` and `lv` (0 if one is zero).
+#[inline]
+fn angle_between(u: Vector2, v: Vector2, lu: f64, lv: f64) -> f64 {
+    let d = lu * lv;
+    if d > 0.0 { (u.dot(&v) / d).clamp(-1.0, 1.0).acos() } else { 0.0 }
+}
+
+/// Local energy of interior node (i, j) (see [`optimize_shape`]): Σ (θ − π/2)² over the four
+/// angles at the node and, for each neighbour q = p + d, the two angles at q formed with the
+/// edge back to p, plus w·Σ (ℓ/h − 1)² over the node's four edges.
+///
+/// The shape optimisation evaluates it ~15 000 times per slice: each edge's length is computed
+/// once here (the same bits as per angle), in the same order of summation as always.
+fn local_energy(points: &[Point2], n: usize, i: usize, j: usize, h: f64, w: f64) -> f64 {
+    let right = std::f64::consts::FRAC_PI_2;
+    let k = j * n + i;
+    let p = points[k];
+    // The four neighbours in the order of `DIRS`: +i, −i, +j, −j.
+    let q = [points[k + 1], points[k - 1], points[k + n], points[k - n]];
+    let e: [Vector2; 4] = std::array::from_fn(|d| q[d] - p);
+    let l: [f64; 4] = std::array::from_fn(|d| e[d].norm());
+    let mut en = 0.0;
+    // At p, the pairs of `PAIRS`: (+i, +j), (+j, −i), (−i, −j), (−j, +i).
+    for (a, b) in [(0, 2), (2, 1), (1, 3), (3, 0)] {
+        en += (angle_between(e[a], e[b], l[a], l[b]) - right).powi(2);
+    }
+    // At neighbour q = p + d, the pairs of `PAIRS` that contain the edge back to p (direction
+    // −d), in `PAIRS` order; the other edge of each goes to a node beside p (or off the grid).
+    let (ii, jj) = (i as isize, j as isize);
+    for (d, (di, dj)) in DIRS.into_iter().enumerate() {
+        let (qi, qj) = (ii + di, jj + dj);
+        let back = (-di, -dj);
+        for (a, b) in PAIRS {
+            if a != back && b != back {
+                continue;
+            }
+            let other = if a == back { b } else { a };
+            let (oi, oj) = (qi + other.0, qj + other.1);
+            if oi < 0 || oj < 0 || oi as usize >= n || oj as usize >= n {
+                continue;
+            }
+            let o = points[oj as usize * n + oi as usize] - q[d];
+            let t = angle_between(p - q[d], o, l[d], o.norm());
+            en += (t - right).powi(2);
+        }
+        en += w * (l[d] / h - 1.0).powi(2);
+    }
+    en
 }
 
 const PAIRS: [((isize, isize), (isize, isize)); 4] =
     [((1, 0), (0, 1)), ((0, 1), (-1, 0)), ((-1, 0), (0, -1)), ((0, -1), (1, 0))];
 
-fn local_energy(points: &[Point2], n: usize, i: usize, j: usize, h: f64, w: f64) -> f64 {
-    let right = std::f64::consts::FRAC_PI_2;
-    let mut e = 0.0;
-    for (a, b) in PAIRS {
-        if let Some(t) = angle(points, n, i, j, a, b) {
-            e += (t - right).powi(2);
-        }
-    }
-    // Neighbour q = p + d: its two angles that use the edge back to p (direction −d).
-    for d in [(1isize, 0isize), (-1, 0), (0, 1), (0, -1)] {
-        let (qi, qj) = ((i as isize + d.0) as usize, (j as isize + d.1) as usize);
-        let back = (-d.0, -d.1);
-        for (a, b) in PAIRS {
-            if a == back || b == back {
-                if let Some(t) = angle(points, n, qi, qj, a, b) {
-                    e += (t - right).powi(2);
-                }
-            }
-        }
-        let l = (points[qj * n + qi] - points[j * n + i]).norm();
-        e += w * (l / h - 1.0).powi(2);
-    }
-    e
-}
+const DIRS: [(isize, isize); 4] = [(1, 0), (-1, 0), (0, 1), (0, -1)];
 
 #[cfg(test)]
 mod tests {
