@@ -121,15 +121,58 @@ impl Stencil {
     /// One Gauss–Seidel sweep x_n ← (b_n − Σ_{m≠n} a_nm x_m)/a_nn in lexicographic order
     /// (`forward`) or its reverse. A forward sweep followed by a backward one is the symmetric
     /// Gauss–Seidel smoother.
+    ///
+    /// Interior nodes take [`Stencil::off_diagonal_interior`], the same sum in the same order
+    /// without the bounds: the same bits, without the index arithmetic of the general row.
     pub fn gauss_seidel(&self, b: &[f64], x: &mut [f64], forward: bool) {
         let [nx, ny, nz] = self.dims;
-        let total = nx * ny * nz;
-        for t in 0..total {
-            let n = if forward { t } else { total - 1 - t };
-            let (i, j, k) = (n % nx, (n / nx) % ny, n / (nx * ny));
+        let mut node = |i: usize, j: usize, k: usize| {
+            let n = (k * ny + j) * nx + i;
             let d = self.a[n][CENTRE];
-            x[n] = (b[n] - self.off_diagonal(x, i, j, k)) / d;
+            let inner = i > 0 && j > 0 && k > 0 && i + 1 < nx && j + 1 < ny && k + 1 < nz;
+            let off = if inner {
+                self.off_diagonal_interior(x, n)
+            } else {
+                self.off_diagonal(x, i, j, k)
+            };
+            x[n] = (b[n] - off) / d;
+        };
+        if forward {
+            for k in 0..nz {
+                for j in 0..ny {
+                    for i in 0..nx {
+                        node(i, j, k);
+                    }
+                }
+            }
+        } else {
+            for k in (0..nz).rev() {
+                for j in (0..ny).rev() {
+                    for i in (0..nx).rev() {
+                        node(i, j, k);
+                    }
+                }
+            }
         }
+    }
+
+    /// [`Stencil::off_diagonal`] of a node n with all 26 neighbours in the grid.
+    #[inline]
+    fn off_diagonal_interior(&self, x: &[f64], n: usize) -> f64 {
+        let [nx, ny, _] = self.dims;
+        let row = &self.a[n];
+        let mut s = 0.0;
+        for dk in 0..3 {
+            for dj in 0..3 {
+                let base = n + dk * nx * ny + dj * nx - nx * ny - nx - 1;
+                let o = 9 * dk + 3 * dj;
+                let xs = &x[base..base + 3];
+                s += row[o] * xs[0];
+                s += row[o + 1] * xs[1];
+                s += row[o + 2] * xs[2];
+            }
+        }
+        s - row[CENTRE] * x[n]
     }
 
     /// The diagonal entries.
