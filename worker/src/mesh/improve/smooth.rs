@@ -16,7 +16,9 @@
 // `!(x > y)` is deliberate: unlike `x <= y` it also rejects NaN.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
-use super::measure::{PatchState, patch_size, patch_state_and_energy};
+use super::measure::{
+    PatchState, patch_shape_energy, patch_size, patch_state, patch_state_and_energy,
+};
 use super::slide::Slider;
 use crate::geom::{Point2, Vector2};
 
@@ -78,6 +80,35 @@ fn accept(b: &Score, a: &Score) -> bool {
     b.capped > a.capped + EPS || (b.capped >= a.capped && b.energy < a.energy * (1.0 - 1e-9))
 }
 
+/// [`accept`] of the current position's score against `best`, the score if accepted: the
+/// shape energy (half the cost of a score) is only computed where the decision needs it or
+/// the score is kept, so the result is the same as scoring first.
+fn accepted(
+    p: &[Point2],
+    n: usize,
+    i: usize,
+    j: usize,
+    best: &Score,
+    target: f64,
+    delta: f64,
+) -> Option<Score> {
+    const EPS: f64 = 1e-12;
+    let state = patch_state(p, n, i, j);
+    if state.bad > best.state.bad || state.min_sine < best.state.min_sine {
+        return None;
+    }
+    let capped = state.min_sine.min(target);
+    let energy = || patch_shape_energy(p, n, i, j, delta);
+    if capped > best.capped + EPS {
+        return Some(Score { state, capped, energy: energy() });
+    }
+    if !(capped >= best.capped) {
+        return None;
+    }
+    let e = energy();
+    (e < best.energy * (1.0 - 1e-9)).then_some(Score { state, capped, energy: e })
+}
+
 /// Runs the quality pass in place; returns the accepted moves.
 pub fn optimise(
     points: &mut [Point2],
@@ -136,8 +167,7 @@ fn compass(
         for (dx, dy) in dirs {
             let x0 = p[k];
             p[k] = x0 + Vector2::new(dx, dy) * step;
-            let s = score(p, n, i, j, params.target_sine, delta);
-            if accept(&s, &best) {
+            if let Some(s) = accepted(p, n, i, j, &best, params.target_sine, delta) {
                 best = s;
                 improved = true;
                 moved = true;
