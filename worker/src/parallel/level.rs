@@ -288,7 +288,7 @@ fn mesh_slices(ctx: &Context, place: Place, border: &mut Border) -> Result<HexMe
     let threads = if place.level == 0 { level0_threads() } else { 1 };
     let per = nz.div_ceil(threads.max(1));
     let rings = &border.rings;
-    let results: Vec<Result<(Vec<Point2>, Vec<Point2>), String>> = if threads <= 1 {
+    let results: Vec<Result<MeshedSlice, String>> = if threads <= 1 {
         (0..nz).map(|k| job.mesh(k, &rings[k], border.z[k], sections[k].as_deref())).collect()
     } else {
         std::thread::scope(|scope| {
@@ -324,6 +324,9 @@ fn level0_threads() -> usize {
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |p| p.get().min(8)))
 }
 
+/// One meshed slice: its grid points and its ring after the repairs.
+type MeshedSlice = (Vec<Point2>, Vec<Point2>);
+
 /// What meshing one slice of a subdomain needs (plain data: shared between threads).
 struct SliceJob<'a> {
     sp: SliceParams<'a>,
@@ -343,7 +346,7 @@ impl SliceJob<'_> {
         ring: &[Point2],
         z: f64,
         section: Option<&[Point2]>,
-    ) -> Result<(Vec<Point2>, Vec<Point2>), String> {
+    ) -> Result<MeshedSlice, String> {
         let (sp, n) = (&self.sp, self.sp.n);
         let br = BoundaryRing { index: k, z, points: ring.to_vec() };
         // A subdomain slice need not be star-shaped: where the centre fan does not exist, the

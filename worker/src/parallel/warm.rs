@@ -235,7 +235,8 @@ fn field_from_bytes(bytes: &[u8]) -> Option<Potential> {
     if v.len() != 4 + 4 * count {
         return None;
     }
-    let nodes = v[4..4 + 3 * count].chunks_exact(3).map(|c| Point3::new(c[0], c[1], c[2])).collect();
+    let nodes =
+        v[4..4 + 3 * count].chunks_exact(3).map(|c| Point3::new(c[0], c[1], c[2])).collect();
     Some(Potential {
         mesh: crate::stack::HexMesh { nx, ny, nz, nodes },
         element,
@@ -272,10 +273,12 @@ mod tests {
     fn a_field_survives_its_message() {
         let mesh = laplace::distorted_box([3, 2, 4], [1.0, 1.0, 2.0], 0.1);
         let values: Vec<f64> = (0..mesh.nodes.len()).map(|i| i as f64 * 0.25).collect();
-        let field =
-            Potential { mesh, element: Element::Q2, values, info: Default::default() };
+        let field = Potential { mesh, element: Element::Q2, values, info: Default::default() };
         let back = field_from_bytes(&field_to_bytes(&field)).unwrap();
-        assert_eq!((back.mesh, back.element, back.values), (field.mesh, field.element, field.values));
+        assert_eq!(
+            (back.mesh, back.element, back.values),
+            (field.mesh, field.element, field.values)
+        );
         assert!(field_from_bytes(&[0; 8]).is_none());
     }
 

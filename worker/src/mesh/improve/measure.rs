@@ -198,4 +198,3 @@ pub fn patch_size(p: &[Point2], n: usize, i: usize, j: usize) -> f64 {
     }
     if c == 0 { 0.0 } else { s / c as f64 }
 }
-
