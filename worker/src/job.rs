@@ -395,10 +395,8 @@ pub fn run_fibers(
             })
         });
         let quality = scope.spawn(|| {
-            (
-                fibers::file_quality(&r.with_boundary, &with_name),
-                fibers::file_quality(&r.no_boundary, &without_name),
-            )
+            // `no_boundary` is `with_boundary.without_boundary()` (fibers3d).
+            fibers::file_qualities(&r.with_boundary, &with_name, &without_name)
         });
         let mut files = vec![
             write(&with_name, &|p| output::write_fibers_bin(p, &r.with_boundary, ts)),

@@ -370,44 +370,130 @@ pub struct FiberQuality {
 
 /// Evaluates [`FiberQuality`].
 pub fn quality(grid: &FiberGrid) -> FiberQuality {
+    qualities(grid, false).0
+}
+
+/// [`quality`] of `grid` and, with `inner`, of `grid.without_boundary()` too, from one pass
+/// over the levels: the inner grid's quads are the quads (i, j) of `grid` with 1 ≤ i ≤ nx − 3
+/// and 1 ≤ j ≤ ny − 3, so their corner angles and checks are taken from `grid`'s (the same
+/// numbers, in the same order, as checking the inner grid itself).
+pub fn qualities(grid: &FiberGrid, inner: bool) -> (FiberQuality, Option<FiberQuality>) {
     let params = fold::FoldParams::default();
+    let (nx, ny) = (grid.nx, grid.ny);
+    let (ix, iy) = (nx.saturating_sub(2), ny.saturating_sub(2));
+    let inner_quad = |i: usize, j: usize| i >= 1 && j >= 1 && i + 2 < nx && j + 2 < ny;
     // The levels in parallel, the sums in level order afterwards: the same numbers as one
     // pass over the levels.
     let levels = crate::fiber_pipeline::par_levels(grid.n_points, |k| {
         let level = grid.level(k);
-        let lvar = crate::quality::script_length_variance(&level, grid.nx, grid.ny);
-        let mut angles = Vec::with_capacity(4 * grid.nx * grid.ny);
-        let q = fold::check_level(&level, grid.nx, grid.ny, &params, Some(&mut angles));
-        (lvar, q, angles)
+        let lvar = crate::quality::script_length_variance(&level, nx, ny);
+        let mut angles = Vec::with_capacity(4 * nx * ny);
+        let mut quads = Vec::with_capacity(nx * ny);
+        let q = fold::check_level_quads(&level, nx, ny, &params, &mut angles, &mut quads);
+        let inner = inner.then(|| {
+            let sub: Vec<Point2> =
+                (0..ix * iy).map(|f| level[(f / ix + 1) * nx + f % ix + 1]).collect();
+            let lvar = crate::quality::script_length_variance(&sub, ix, iy);
+            let mut s = fold::SectionQuality::default();
+            let mut at = 0;
+            for (n, c) in quads.iter().enumerate() {
+                let (i, j) = (n % (nx - 1), n / (nx - 1));
+                let end = at + c.angles as usize;
+                if inner_quad(i, j) {
+                    s.folded_quads += usize::from(c.folded);
+                    s.degenerate_quads += usize::from(c.degenerate);
+                    for &a in &angles[at..end] {
+                        s.min_corner_angle_deg = s.min_corner_angle_deg.min(a.to_degrees());
+                    }
+                }
+                at = end;
+            }
+            (lvar, s)
+        });
+        (lvar, q, angles, quads, inner)
     });
     let mut lvar = 0.0;
     let mut sections = fold::SectionQuality::default();
-    for (l, q, _) in &levels {
+    for (l, q, ..) in &levels {
         lvar += l;
         sections.add(q);
     }
-    // Sequential sums in the script's order (Python's `sum`).
-    let angles = || levels.iter().flat_map(|(_, _, a)| a);
-    let n = angles().count().max(1) as f64;
-    let mean = angles().fold(0.0, |a, b| a + b) / n;
-    let var = angles().fold(0.0, |a, b| a + (b - mean) * (b - mean)) / n;
-    FiberQuality {
-        total_fibers: grid.nx * grid.ny,
+    let full = FiberQuality {
+        total_fibers: nx * ny,
         valid_fibers: grid.valid_count(),
         length_variance: lvar / grid.n_points.max(1) as f64,
-        angle_variance: var,
+        angle_variance: variance(|| levels.iter().flat_map(|l| l.2.iter().copied())),
         sections,
-    }
+    };
+    let inner = inner.then(|| {
+        let mut lvar = 0.0;
+        let mut sections = fold::SectionQuality::default();
+        for (.., inner) in &levels {
+            let (l, q) = inner.as_ref().expect("inner checks");
+            lvar += l;
+            sections.add(q);
+        }
+        // The inner quads' angles, level after level, in quad order.
+        let angles = || {
+            levels.iter().flat_map(|(_, _, angles, quads, _)| {
+                let mut at = 0;
+                quads.iter().enumerate().flat_map(move |(n, c)| {
+                    let (i, j) = (n % (nx - 1), n / (nx - 1));
+                    let range = at..at + c.angles as usize;
+                    at = range.end;
+                    let keep = if inner_quad(i, j) { range } else { 0..0 };
+                    angles[keep].iter().copied()
+                })
+            })
+        };
+        let valid_fibers =
+            (0..ix * iy).filter(|&f| grid.valid[(f / ix + 1) * nx + f % ix + 1]).count();
+        FiberQuality {
+            total_fibers: ix * iy,
+            valid_fibers,
+            length_variance: lvar / grid.n_points.max(1) as f64,
+            angle_variance: variance(angles),
+            sections,
+        }
+    });
+    (full, inner)
+}
+
+/// The population variance of the angles, by sequential sums in the script's order (Python's
+/// `sum`): the mean first, then the mean squared deviation.
+fn variance<I: Iterator<Item = f64>>(angles: impl Fn() -> I) -> f64 {
+    let n = angles().count().max(1) as f64;
+    let mean = angles().fold(0.0, |a, b| a + b) / n;
+    angles().fold(0.0, |a, b| a + (b - mean) * (b - mean)) / n
 }
 
 /// The `quality.json` entry of the fiber file `file` holding `grid`.
 pub fn file_quality(grid: &FiberGrid, file: &str) -> myomesh_proto::quality::FiberFileQuality {
-    let q = quality(grid);
+    file_entry(&quality(grid), grid.n_points, file)
+}
+
+/// The `quality.json` entries of the fiber files `file` holding `grid` and `inner_file`
+/// holding `grid.without_boundary()`: [`file_quality`] of each, from one pass ([`qualities`]).
+pub fn file_qualities(
+    grid: &FiberGrid,
+    file: &str,
+    inner_file: &str,
+) -> (myomesh_proto::quality::FiberFileQuality, myomesh_proto::quality::FiberFileQuality) {
+    let (full, inner) = qualities(grid, true);
+    let inner = inner.expect("inner quality asked for");
+    (file_entry(&full, grid.n_points, file), file_entry(&inner, grid.n_points, inner_file))
+}
+
+fn file_entry(
+    q: &FiberQuality,
+    n_points: usize,
+    file: &str,
+) -> myomesh_proto::quality::FiberFileQuality {
     myomesh_proto::quality::FiberFileQuality {
         file: file.to_string(),
         total_fibers: q.total_fibers,
         valid_fibers: q.valid_fibers,
-        points_per_fiber: grid.n_points,
+        points_per_fiber: n_points,
         length_variance: q.length_variance,
         angle_variance: q.angle_variance,
         folded_quads: q.sections.folded_quads,
@@ -505,6 +591,54 @@ mod tests {
         let mut back = line.clone();
         back.swap(10, 11);
         assert!(sample_equidistant_z(&back, 0.0, 9.0, 10, &SampleParams::default()).is_none());
+    }
+
+    /// The inner grid's quality taken from the whole grid's checks is the inner grid's own,
+    /// bit for bit, also with folded, degenerate and zero-edge quads (in the inner part and on
+    /// the boundary ring) and an invalid fiber.
+    #[test]
+    fn inner_quality_from_one_pass_is_the_inner_grids_quality() {
+        let (n, np) = (8, 6);
+        let mut g = FiberGrid::new(n, n, np);
+        for j in 0..n {
+            for i in 0..n {
+                let f: Vec<Point3> = (0..np)
+                    .map(|k| {
+                        let (x, y) = (i as f64, j as f64);
+                        let w = 0.3 * (1.3 * x + 0.7 * y + k as f64).sin();
+                        Point3::new(x + w, y + 0.2 * (0.9 * x - 1.1 * y * k as f64).cos(), k as f64)
+                    })
+                    .collect();
+                g.set(i, j, &f);
+            }
+        }
+        let p = |i: usize, j: usize, k: usize| np * (j * n + i) + k;
+        let fold = p(3, 3, 1);
+        g.points[fold].x += 2.5;
+        let (a, b) = (p(2, 4, 2), p(3, 4, 2));
+        g.points[b] = g.points[a];
+        let (a, b) = (p(0, 0, 3), p(1, 0, 3));
+        g.points[b] = g.points[a];
+        let (a, b, c) = (p(4, 1, 4), p(5, 1, 4), p(6, 1, 4));
+        g.points[b] = Point3::from((g.points[a].coords + g.points[c].coords) * 0.5);
+        g.valid[2 * n + 5] = false;
+        let (full, inner) = qualities(&g, true);
+        let bits = |q: &FiberQuality| {
+            (
+                q.total_fibers,
+                q.valid_fibers,
+                q.length_variance.to_bits(),
+                q.angle_variance.to_bits(),
+                q.sections.folded_quads,
+                q.sections.degenerate_quads,
+                q.sections.min_corner_angle_deg.to_bits(),
+            )
+        };
+        let own = quality(&g.without_boundary());
+        assert!(own.sections.folded_quads > 0 && own.sections.degenerate_quads > 0, "{own:?}");
+        assert_eq!(bits(&inner.expect("asked for")), bits(&own));
+        assert_eq!(bits(&full), bits(&quality(&g)));
+        assert!(full.sections.degenerate_quads > own.sections.degenerate_quads);
     }
 
     #[test]

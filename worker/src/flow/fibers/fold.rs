@@ -92,7 +92,53 @@ pub fn check_level(
     p: &FoldParams,
     angles: Option<&mut Vec<f64>>,
 ) -> SectionQuality {
-    check(s, nx, ny, p, angles, true)
+    check(s, nx, ny, p, angles, true, None)
+}
+
+/// What [`check_level`] found at one quad: folded, degenerate, and how many corner angles it
+/// pushed (corners with a zero edge have none).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct QuadCheck {
+    pub folded: bool,
+    pub degenerate: bool,
+    pub angles: u8,
+}
+
+/// [`check_level`], also recording every quad's [`QuadCheck`] (in quad order j, i) in
+/// `quads`, so the checks of a sub-grid of quads can be added up without checking again.
+pub fn check_level_quads(
+    s: &[Point2],
+    nx: usize,
+    ny: usize,
+    p: &FoldParams,
+    angles: &mut Vec<f64>,
+    quads: &mut Vec<QuadCheck>,
+) -> SectionQuality {
+    check(s, nx, ny, p, Some(angles), true, Some(quads))
+}
+
+/// Edge lengths of a level: `h[j·nx + i]` of edge (i, j)–(i + 1, j), `v[j·nx + i]` of edge
+/// (i, j)–(i, j + 1), as `hypot` — each edge once, where the corners of the quads on either
+/// side of it ask for it eight times (hypot(−x, −y) = hypot(x, y) and b − a = −(a − b)
+/// exactly, so the lengths are the same numbers in either direction).
+fn edge_lengths(s: &[Point2], nx: usize, ny: usize) -> (Vec<f64>, Vec<f64>) {
+    let len = |a: Point2, b: Point2| {
+        let d = b - a;
+        d.x.hypot(d.y)
+    };
+    let (mut h, mut v) = (vec![0.0; nx * ny], vec![0.0; nx * ny]);
+    for j in 0..ny {
+        for i in 0..nx {
+            let n = j * nx + i;
+            if i + 1 < nx {
+                h[n] = len(s[n], s[n + 1]);
+            }
+            if j + 1 < ny {
+                v[n] = len(s[n], s[n + nx]);
+            }
+        }
+    }
+    (h, v)
 }
 
 /// [`check_level`]; without `with_angles` no arccos is taken (the counts only, for the
@@ -104,16 +150,25 @@ fn check(
     p: &FoldParams,
     mut angles: Option<&mut Vec<f64>>,
     with_angles: bool,
+    mut quads: Option<&mut Vec<QuadCheck>>,
 ) -> SectionQuality {
     let mut out = SectionQuality::default();
-    for j in 0..ny.saturating_sub(1) {
-        for i in 0..nx.saturating_sub(1) {
+    if nx < 2 || ny < 2 {
+        return out;
+    }
+    let (h, v) = edge_lengths(s, nx, ny);
+    for j in 0..ny - 1 {
+        for i in 0..nx - 1 {
             let q = quad(s, nx, i, j);
+            // Edge c runs from corner c to corner c + 1.
+            let n = j * nx + i;
+            let edge = [h[n], v[n + 1], h[n + nx], v[n]];
             let (mut neg, mut pos, mut degenerate) = (false, false, false);
+            let mut pushed = 0u8;
             for c in 0..4 {
                 let a = q[(c + 3) % 4] - q[c];
                 let b = q[(c + 1) % 4] - q[c];
-                let (la, lb) = (a.x.hypot(a.y), b.x.hypot(b.y));
+                let (la, lb) = (edge[(c + 3) % 4], edge[c]);
                 if la == 0.0 || lb == 0.0 {
                     degenerate = true;
                     continue;
@@ -126,6 +181,7 @@ fn check(
                     let ang = c0.clamp(-1.0, 1.0).acos();
                     if let Some(v) = angles.as_deref_mut() {
                         v.push(ang);
+                        pushed += 1;
                     }
                     out.min_corner_angle_deg = out.min_corner_angle_deg.min(ang.to_degrees());
                 }
@@ -133,11 +189,15 @@ fn check(
                 neg |= t < 0.0;
                 pos |= t > 0.0;
             }
-            if neg && pos {
+            let folded = neg && pos;
+            if folded {
                 out.folded_quads += 1;
             }
             if degenerate {
                 out.degenerate_quads += 1;
+            }
+            if let Some(quads) = quads.as_deref_mut() {
+                quads.push(QuadCheck { folded, degenerate, angles: pushed });
             }
         }
     }
@@ -339,7 +399,7 @@ pub fn untangle_level(
     greedy_untangle(s, nx, ny, p);
     let scale = mean_edge(&before, nx, ny).max(f64::MIN_POSITIVE);
     info.moved = s.iter().zip(&before).filter(|(a, b)| (*a - *b).norm() > 1e-9 * scale).count();
-    let q = check(s, nx, ny, p, None, false);
+    let q = check(s, nx, ny, p, None, false, None);
     info.remaining = q.folded_quads.max(q.degenerate_quads);
     info
 }
