@@ -437,9 +437,9 @@ impl XmlWriter<'_> {
         let pad = 2 * (indent + 1);
         match array.values {
             Values::F64(values) => self.rows(values, per_line, pad, &mut text, push_f64)?,
-            Values::I32(values) => self.rows(values, per_line, pad, &mut text, push_display)?,
-            Values::I64(values) => self.rows(values, per_line, pad, &mut text, push_display)?,
-            Values::U8(values) => self.rows(values, per_line, pad, &mut text, push_display)?,
+            Values::I32(values) => self.rows(values, per_line, pad, &mut text, push_int)?,
+            Values::I64(values) => self.rows(values, per_line, pad, &mut text, push_int)?,
+            Values::U8(values) => self.rows(values, per_line, pad, &mut text, push_int)?,
         }
         self.line(indent, "</DataArray>")
     }
@@ -505,19 +505,52 @@ fn format_rows<T: Copy>(
 
 /// Appends `value` in Rust's shortest round-trip form: plain for moderate magnitudes,
 /// exponent form (`1.5e-7`) otherwise, so a number is never hundreds of digits long.
+///
+/// Most values take the fast path ([`ryu_is_fmt`]): the digits come from Ryū (U. Adams, "Ryū:
+/// fast float-to-string conversion", PLDI 2018; the `ryu` crate), about three times faster
+/// than `core::fmt` — the same bytes as `{}`, checked against it on millions of values by a
+/// test.
 fn push_f64(text: &mut String, value: f64) {
     use std::fmt::Write as _;
     let magnitude = value.abs();
-    if value == 0.0 || (1e-5..1e16).contains(&magnitude) {
+    if ryu_is_fmt(value) {
+        let mut buffer = ryu::Buffer::new();
+        let s = buffer.format_finite(value);
+        text.push_str(s.strip_suffix(".0").unwrap_or(s));
+    } else if value == 0.0 || (1e-5..1e16).contains(&magnitude) {
         let _ = write!(text, "{value}");
     } else {
         let _ = write!(text, "{value:e}");
     }
 }
 
-fn push_display<T: std::fmt::Display>(text: &mut String, value: T) {
-    use std::fmt::Write as _;
-    let _ = write!(text, "{value}");
+/// Whether Ryū's text of `value` (`.0` of whole numbers removed) is `{}`'s.
+///
+/// Both print the shortest digit string that parses back to the same f64, and of those the
+/// one nearest the value; between 1e-4 and 1e15 Ryū writes it in `{}`'s plain notation
+/// (`12.34`, `0.00123`; whole numbers with a `.0`). They may differ only where two shortest
+/// strings are equally near (Ryū takes the even last digit, `core::fmt` the upper one:
+/// 941948666172826.25 is `…826.2` and `…826.3`). Such a tie needs the value's exact decimal
+/// expansion to be one digit longer than the shortest string, at most 18 significant digits.
+/// A value m·2^q with m odd and q < 0 has exactly −q decimals, so at least −q − 4 significant
+/// digits above 1e-4: with q ≤ −23 there is no tie. That is about every value below 10⁸
+/// computed in double precision; whole numbers and values read from single precision take
+/// `core::fmt`.
+fn ryu_is_fmt(value: f64) -> bool {
+    if !(1e-4..1e15).contains(&value.abs()) {
+        return false;
+    }
+    let bits = value.to_bits();
+    let exponent = ((bits >> 52) & 0x7ff) as i64;
+    // value = (2^52 + fraction)·2^(exponent − 1075); normal here.
+    let mantissa = (bits & ((1u64 << 52) - 1)) | (1u64 << 52);
+    exponent - 1075 + i64::from(mantissa.trailing_zeros()) <= -23
+}
+
+/// Appends an integer in decimal (`itoa`: the digits of `{}` without the formatting
+/// machinery).
+fn push_int<T: itoa::Integer>(text: &mut String, value: T) {
+    text.push_str(itoa::Buffer::new().format(value));
 }
 
 /// Escapes a string for an XML attribute value.
@@ -796,5 +829,69 @@ mod tests {
         text.clear();
         push_f64(&mut text, 36.4137);
         assert_eq!(text, "36.4137");
+    }
+
+    /// The Ryū fast path gives the bytes of `{}` / `{:e}` (what the writer printed before it):
+    /// on random bit patterns, random values in and around the fast path's range, its bounds'
+    /// neighbours, whole numbers and short decimals. `MYOMESH_FLOAT_CHECKS` sets the number
+    /// of random values (default 300 000 of each kind).
+    #[test]
+    fn fast_float_text_is_the_core_fmt_text() {
+        let reference = |value: f64| {
+            let magnitude = value.abs();
+            if value == 0.0 || (1e-5..1e16).contains(&magnitude) {
+                format!("{value}")
+            } else {
+                format!("{value:e}")
+            }
+        };
+        let mut text = String::new();
+        let mut check = |value: f64| {
+            if !value.is_finite() {
+                return;
+            }
+            text.clear();
+            push_f64(&mut text, value);
+            assert_eq!(text, reference(value), "{:#x}", value.to_bits());
+        };
+        let n: u64 = std::env::var("MYOMESH_FLOAT_CHECKS")
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(300_000);
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = move || {
+            // xorshift64*
+            state ^= state >> 12;
+            state ^= state << 25;
+            state ^= state >> 27;
+            state.wrapping_mul(0x2545_f491_4f6c_dd1d)
+        };
+        for _ in 0..n {
+            let r = next();
+            check(f64::from_bits(r));
+            // Uniform mantissa, exponent across 1e-6 … 1e17.
+            let e = (r >> 52) as f64 / 4096.0 * 23.0 - 6.0;
+            let m = (next() >> 11) as f64 / (1u64 << 53) as f64;
+            check((1.0 + 9.0 * m) * 10f64.powf(e.floor()));
+            check(-(m * 400.0 - 200.0));
+            check(((next() % 2_000_000) as f64 - 1e6) / 1000.0);
+            check((next() % 100_000_000_000) as f64);
+        }
+        // A tie, and whole numbers and single-precision values (which take `core::fmt`).
+        for value in [941948666172826.25, 100.0 + 2f64.powi(-15), 1234.0, f64::from(72.123f32)] {
+            assert!(!ryu_is_fmt(value));
+            check(value);
+        }
+        assert!(ryu_is_fmt(36.4137) && ryu_is_fmt(-0.00123) && ryu_is_fmt(123456.789));
+        for bound in [1e-5, 1e-4, 1e15, 1e16] {
+            let mut up = bound;
+            let mut down = bound;
+            for _ in 0..1000 {
+                check(up);
+                check(-down);
+                up = f64::from_bits(up.to_bits() + 1);
+                down = f64::from_bits(down.to_bits() - 1);
+            }
+        }
     }
 }
