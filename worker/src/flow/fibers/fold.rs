@@ -351,14 +351,20 @@ pub fn untangle_level(
     let mut info = UntangleInfo::default();
     // A valid level (no quad the loop below would act on, hence none folded or degenerate)
     // is returned unchanged without the work: most levels of a fiber grid are.
-    if nx < 3 || ny < 3 || invalid_quads(s, nx, ny, p).is_empty() {
+    if nx < 3 || ny < 3 {
+        return info;
+    }
+    let mut bad = invalid_quads(s, nx, ny, p);
+    if bad.is_empty() {
         return info;
     }
     let before = s.to_vec();
     let cycle = boundary_cycle(nx, ny);
     let mut r = 1;
     loop {
-        let bad = invalid_quads(s, nx, ny, p);
+        if r > 1 {
+            bad = invalid_quads(s, nx, ny, p);
+        }
         if bad.is_empty() {
             break;
         }
@@ -589,12 +595,26 @@ fn greedy_untangle(s: &mut [Point2], nx: usize, ny: usize, p: &FoldParams) {
 }
 
 /// Quads (i, j) that are folded, degenerate, or have a corner below `min_sine`.
+///
+/// Each edge's length is taken once (a quad's corners ask for each of its edges twice, and
+/// each inner edge borders two quads); |b − a| = |a − b| exactly, so the checks are
+/// [`quad_invalid`]'s bit for bit.
 fn invalid_quads(s: &[Point2], nx: usize, ny: usize, p: &FoldParams) -> Vec<(usize, usize)> {
     let sign = orientation(s, nx, ny);
+    let (mut h, mut v) = (vec![0.0; nx * ny], vec![0.0; nx * ny]);
+    for n in 0..nx * ny {
+        if n % nx + 1 < nx {
+            h[n] = (s[n + 1] - s[n]).norm();
+        }
+        if n + nx < nx * ny {
+            v[n] = (s[n + nx] - s[n]).norm();
+        }
+    }
     let mut out = Vec::new();
     for j in 0..ny - 1 {
         for i in 0..nx - 1 {
-            if quad_invalid(s, nx, ny, p, sign, i, j) {
+            let n = j * nx + i;
+            if quad_invalid_with(s, nx, ny, p, sign, i, j, [h[n], v[n + 1], h[n + nx], v[n]]) {
                 out.push((i, j));
             }
         }
@@ -614,10 +634,29 @@ fn quad_invalid(
     j: usize,
 ) -> bool {
     let q = quad(s, nx, i, j);
+    let edge =
+        [(q[1] - q[0]).norm(), (q[2] - q[1]).norm(), (q[3] - q[2]).norm(), (q[0] - q[3]).norm()];
+    quad_invalid_with(s, nx, ny, p, sign, i, j, edge)
+}
+
+/// [`quad_invalid`] with the lengths of the quad's edges given (edge c from corner c to
+/// corner c + 1).
+#[inline(always)]
+fn quad_invalid_with(
+    s: &[Point2],
+    nx: usize,
+    ny: usize,
+    p: &FoldParams,
+    sign: f64,
+    i: usize,
+    j: usize,
+    edge: [f64; 4],
+) -> bool {
+    let q = quad(s, nx, i, j);
     let ids = [(i, j), (i + 1, j), (i + 1, j + 1), (i, j + 1)];
     (0..4).any(|c| {
         let (a, b) = (q[(c + 3) % 4] - q[c], q[(c + 1) % 4] - q[c]);
-        let l = a.norm() * b.norm();
+        let l = edge[(c + 3) % 4] * edge[c];
         // The angle at a grid corner is the ring's (its two edges run along the
         // ring) and no move of other nodes changes it: only its validity counts.
         let (ci, cj) = ids[c];
