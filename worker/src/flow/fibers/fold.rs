@@ -677,39 +677,145 @@ const SOR_OMEGA: f64 = 1.8;
 ///
 /// The sweep is the lexicographic one (node index j·nx + i ascending: the left and lower
 /// neighbours already moved in this sweep, the right and upper ones not yet), computed in
-/// wavefront order ([`wavefront`]): the same numbers, faster.
+/// wavefront order ([`wavefront`]) on the grid stored diagonal by diagonal ([`Diagonals`]):
+/// the same numbers, faster.
 fn relax_region(s: &mut [Point2], nx: usize, ny: usize, region: &[bool], sweeps: usize) {
     let tol = 1e-9 * mean_edge(s, nx, ny);
-    let nodes = wavefront(nx, ny, |n| region[n]);
+    // A sweep ends the relaxation where the square root of its largest squared step is at
+    // most tol (`f64::max`: NaN steps are passed over): where no squared step is above
+    // `limit`, the largest double whose square root is at most tol (square roots are
+    // correctly rounded, hence monotone). A NaN tol ends nothing.
+    let limit = (tol >= 0.0).then(|| {
+        let mut t = tol * tol;
+        while t > 0.0 && t.sqrt() > tol {
+            t = f64::from_bits(t.to_bits() - 1);
+        }
+        while t < f64::INFINITY && f64::from_bits(t.to_bits() + 1).sqrt() <= tol {
+            t = f64::from_bits(t.to_bits() + 1);
+        }
+        t
+    });
+    let mut grid = Diagonals::new(s, nx, ny, region);
     for _ in 0..sweeps {
-        // The longest step, compared squared (no square root per node), as the maximum of
-        // four running maxima (the maximum does not depend on the order it is taken in; four
-        // keep the comparisons off the critical path).
-        let mut m = [0.0f64; 4];
-        let mut quads = nodes.chunks_exact(4);
-        for q in &mut quads {
-            m[0] = m[0].max(sor_step(s, nx, q[0]));
-            m[1] = m[1].max(sor_step(s, nx, q[1]));
-            m[2] = m[2].max(sor_step(s, nx, q[2]));
-            m[3] = m[3].max(sor_step(s, nx, q[3]));
-        }
-        for &n in quads.remainder() {
-            m[0] = m[0].max(sor_step(s, nx, n));
-        }
-        let moved2 = m.iter().fold(0.0f64, |a, &b| a.max(b));
-        if moved2.sqrt() <= tol {
+        let moved = grid.sweep(limit.unwrap_or(f64::INFINITY));
+        if !moved && limit.is_some() {
             break;
+        }
+    }
+    grid.write_back(s);
+}
+
+/// A grid's coordinates for the relaxation, stored by anti-diagonal d = i + j (node (i, j) at
+/// `d·nx + i`), x and y apart, with the runs of region nodes of each diagonal.
+///
+/// The wavefront order ([`wavefront`]) updates one diagonal after the other, and node (i, j)
+/// of diagonal d reads its left and lower neighbours at positions i − 1 and i of diagonal
+/// d − 1, its right and upper ones at i + 1 and i of diagonal d + 1: in this layout a run of
+/// consecutive nodes on a diagonal reads four runs of consecutive values, and the processor
+/// updates two nodes with one instruction. Every node gets the same operations as in the
+/// indexed sweep, in the same order (mean = ((left + right) + lower) + upper, times ¼;
+/// step = ω·(mean − node)): the same numbers bit for bit.
+#[derive(Debug)]
+struct Diagonals {
+    nx: usize,
+    ny: usize,
+    x: Vec<f64>,
+    y: Vec<f64>,
+    /// (d, first i, one past the last i) of each run of interior region nodes, in wavefront
+    /// order.
+    runs: Vec<(usize, usize, usize)>,
+}
+
+impl Diagonals {
+    fn new(s: &[Point2], nx: usize, ny: usize, region: &[bool]) -> Diagonals {
+        let len = (nx + ny).saturating_sub(1) * nx;
+        let (mut x, mut y) = (vec![0.0; len], vec![0.0; len]);
+        for j in 0..ny {
+            for i in 0..nx {
+                x[(i + j) * nx + i] = s[j * nx + i].x;
+                y[(i + j) * nx + i] = s[j * nx + i].y;
+            }
+        }
+        let mut runs: Vec<(usize, usize, usize)> = Vec::new();
+        for n in wavefront(nx, ny, |n| region[n]) {
+            let (i, d) = (n % nx, n % nx + n / nx);
+            match runs.last_mut() {
+                Some(run) if run.0 == d && run.2 == i => run.2 += 1,
+                _ => runs.push((d, i, i + 1)),
+            }
+        }
+        Diagonals { nx, ny, x, y, runs }
+    }
+
+    /// One SOR sweep; whether a squared step was above `limit`.
+    fn sweep(&mut self, limit: f64) -> bool {
+        let nx = self.nx;
+        let mut moved = false;
+        for &(d, lo, hi) in &self.runs {
+            let n = hi - lo;
+            let (before, rest) = self.x.split_at_mut(d * nx);
+            let (xc, after) = rest.split_at_mut(nx);
+            let (xp, xn) = (&before[(d - 1) * nx..], &after[..nx]);
+            let (before, rest) = self.y.split_at_mut(d * nx);
+            let (yc, after) = rest.split_at_mut(nx);
+            let (yp, yn) = (&before[(d - 1) * nx..], &after[..nx]);
+            // Left (i − 1) and lower (i) neighbours on diagonal d − 1, right (i + 1) and
+            // upper (i) ones on d + 1.
+            moved |= sor_run(
+                &mut xc[lo..hi],
+                &xp[lo - 1..lo - 1 + n],
+                &xn[lo + 1..lo + 1 + n],
+                &xp[lo..hi],
+                &xn[lo..hi],
+                &mut yc[lo..hi],
+                &yp[lo - 1..lo - 1 + n],
+                &yn[lo + 1..lo + 1 + n],
+                &yp[lo..hi],
+                &yn[lo..hi],
+                limit,
+            );
+        }
+        moved
+    }
+
+    fn write_back(&self, s: &mut [Point2]) {
+        let nx = self.nx;
+        for j in 0..self.ny {
+            for i in 0..nx {
+                s[j * nx + i] = Point2::new(self.x[(i + j) * nx + i], self.y[(i + j) * nx + i]);
+            }
         }
     }
 }
 
-/// One SOR update of node n towards the mean of its four neighbours; the squared step.
-#[inline(always)]
-fn sor_step(s: &mut [Point2], nx: usize, n: usize) -> f64 {
-    let m = (s[n - 1].coords + s[n + 1].coords + s[n - nx].coords + s[n + nx].coords) * 0.25;
-    let step = (m - s[n].coords) * SOR_OMEGA;
-    s[n] += step;
-    step.norm_squared()
+/// SOR updates of a run of nodes (x in `xc`, y in `yc`) from their left, right, lower and
+/// upper neighbours; whether a squared step was above `limit`.
+#[inline(never)]
+fn sor_run(
+    xc: &mut [f64],
+    xl: &[f64],
+    xr: &[f64],
+    xd: &[f64],
+    xu: &[f64],
+    yc: &mut [f64],
+    yl: &[f64],
+    yr: &[f64],
+    yd: &[f64],
+    yu: &[f64],
+    limit: f64,
+) -> bool {
+    let n = xc.len();
+    let (xl, xr, xd, xu) = (&xl[..n], &xr[..n], &xd[..n], &xu[..n]);
+    let (yc, yl, yr, yd, yu) = (&mut yc[..n], &yl[..n], &yr[..n], &yd[..n], &yu[..n]);
+    let mut moved = false;
+    for k in 0..n {
+        let sx = ((((xl[k] + xr[k]) + xd[k]) + xu[k]) * 0.25 - xc[k]) * SOR_OMEGA;
+        let sy = ((((yl[k] + yr[k]) + yd[k]) + yu[k]) * 0.25 - yc[k]) * SOR_OMEGA;
+        xc[k] += sx;
+        yc[k] += sy;
+        moved |= sx * sx + sy * sy > limit;
+    }
+    moved
 }
 
 /// The interior nodes n = j·nx + i of an nx × ny grid with `keep(n)`, ordered by
