@@ -877,8 +877,10 @@ mod tests {
             check(((next() % 2_000_000) as f64 - 1e6) / 1000.0);
             check((next() % 100_000_000_000) as f64);
         }
-        // A tie, and whole numbers and single-precision values (which take `core::fmt`).
-        for value in [941948666172826.25, 100.0 + 2f64.powi(-15), 1234.0, f64::from(72.123f32)] {
+        // Ties (941948666172826.25 and 100 + 2⁻¹⁵), and whole numbers and single-precision
+        // values (which take `core::fmt`).
+        let tie = f64::from_bits(0x430a_c594_1d26_acd2);
+        for value in [tie, 100.0 + 2f64.powi(-15), 1234.0, f64::from(72.123f32)] {
             assert!(!ryu_is_fmt(value));
             check(value);
         }
