@@ -415,7 +415,7 @@ pub fn untangle_level(
         local_untangle(s, nx, ny, ring, p);
         local_untangle(&mut from_raw, nx, ny, ring, p);
         let left = |x: &[Point2]| {
-            let q = check(x, nx, ny, p, None, false);
+            let q = check(x, nx, ny, p, None, false, None);
             q.folded_quads + q.degenerate_quads
         };
         if left(&from_raw) < left(s) {
