@@ -92,7 +92,53 @@ pub fn check_level(
     p: &FoldParams,
     angles: Option<&mut Vec<f64>>,
 ) -> SectionQuality {
-    check(s, nx, ny, p, angles, true)
+    check(s, nx, ny, p, angles, true, None)
+}
+
+/// What [`check_level`] found at one quad: folded, degenerate, and how many corner angles it
+/// pushed (corners with a zero edge have none).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct QuadCheck {
+    pub folded: bool,
+    pub degenerate: bool,
+    pub angles: u8,
+}
+
+/// [`check_level`], also recording every quad's [`QuadCheck`] (in quad order j, i) in
+/// `quads`, so the checks of a sub-grid of quads can be added up without checking again.
+pub fn check_level_quads(
+    s: &[Point2],
+    nx: usize,
+    ny: usize,
+    p: &FoldParams,
+    angles: &mut Vec<f64>,
+    quads: &mut Vec<QuadCheck>,
+) -> SectionQuality {
+    check(s, nx, ny, p, Some(angles), true, Some(quads))
+}
+
+/// Edge lengths of a level: `h[j·nx + i]` of edge (i, j)–(i + 1, j), `v[j·nx + i]` of edge
+/// (i, j)–(i, j + 1), as `hypot` — each edge once, where the corners of the quads on either
+/// side of it ask for it eight times (hypot(−x, −y) = hypot(x, y) and b − a = −(a − b)
+/// exactly, so the lengths are the same numbers in either direction).
+fn edge_lengths(s: &[Point2], nx: usize, ny: usize) -> (Vec<f64>, Vec<f64>) {
+    let len = |a: Point2, b: Point2| {
+        let d = b - a;
+        d.x.hypot(d.y)
+    };
+    let (mut h, mut v) = (vec![0.0; nx * ny], vec![0.0; nx * ny]);
+    for j in 0..ny {
+        for i in 0..nx {
+            let n = j * nx + i;
+            if i + 1 < nx {
+                h[n] = len(s[n], s[n + 1]);
+            }
+            if j + 1 < ny {
+                v[n] = len(s[n], s[n + nx]);
+            }
+        }
+    }
+    (h, v)
 }
 
 /// [`check_level`]; without `with_angles` no arccos is taken (the counts only, for the
@@ -104,16 +150,25 @@ fn check(
     p: &FoldParams,
     mut angles: Option<&mut Vec<f64>>,
     with_angles: bool,
+    mut quads: Option<&mut Vec<QuadCheck>>,
 ) -> SectionQuality {
     let mut out = SectionQuality::default();
-    for j in 0..ny.saturating_sub(1) {
-        for i in 0..nx.saturating_sub(1) {
+    if nx < 2 || ny < 2 {
+        return out;
+    }
+    let (h, v) = edge_lengths(s, nx, ny);
+    for j in 0..ny - 1 {
+        for i in 0..nx - 1 {
             let q = quad(s, nx, i, j);
+            // Edge c runs from corner c to corner c + 1.
+            let n = j * nx + i;
+            let edge = [h[n], v[n + 1], h[n + nx], v[n]];
             let (mut neg, mut pos, mut degenerate) = (false, false, false);
+            let mut pushed = 0u8;
             for c in 0..4 {
                 let a = q[(c + 3) % 4] - q[c];
                 let b = q[(c + 1) % 4] - q[c];
-                let (la, lb) = (a.x.hypot(a.y), b.x.hypot(b.y));
+                let (la, lb) = (edge[(c + 3) % 4], edge[c]);
                 if la == 0.0 || lb == 0.0 {
                     degenerate = true;
                     continue;
@@ -126,6 +181,7 @@ fn check(
                     let ang = c0.clamp(-1.0, 1.0).acos();
                     if let Some(v) = angles.as_deref_mut() {
                         v.push(ang);
+                        pushed += 1;
                     }
                     out.min_corner_angle_deg = out.min_corner_angle_deg.min(ang.to_degrees());
                 }
@@ -133,11 +189,15 @@ fn check(
                 neg |= t < 0.0;
                 pos |= t > 0.0;
             }
-            if neg && pos {
+            let folded = neg && pos;
+            if folded {
                 out.folded_quads += 1;
             }
             if degenerate {
                 out.degenerate_quads += 1;
+            }
+            if let Some(quads) = quads.as_deref_mut() {
+                quads.push(QuadCheck { folded, degenerate, angles: pushed });
             }
         }
     }
@@ -294,15 +354,22 @@ pub fn untangle_level(
 ) -> UntangleInfo {
     let mut info = UntangleInfo::default();
     // A valid level (no quad the loop below would act on, hence none folded or degenerate)
-    // is returned unchanged without the work: most levels of a fiber grid are.
-    if nx < 3 || ny < 3 || invalid_quads(s, nx, ny, p).is_empty() {
+    // is returned unchanged without the work (on the biceps 33 × 33 grid nearly every level has
+    // a quad to act on: about 1 480 of 1 481, measured).
+    if nx < 3 || ny < 3 {
+        return info;
+    }
+    let mut bad = invalid_quads(s, nx, ny, p);
+    if bad.is_empty() {
         return info;
     }
     let before = s.to_vec();
     let cycle = boundary_cycle(nx, ny);
     let mut r = 1;
     loop {
-        let bad = invalid_quads(s, nx, ny, p);
+        if r > 1 {
+            bad = invalid_quads(s, nx, ny, p);
+        }
         if bad.is_empty() {
             break;
         }
@@ -348,7 +415,7 @@ pub fn untangle_level(
         local_untangle(s, nx, ny, ring, p);
         local_untangle(&mut from_raw, nx, ny, ring, p);
         let left = |x: &[Point2]| {
-            let q = check(x, nx, ny, p, None, false);
+            let q = check(x, nx, ny, p, None, false, None);
             q.folded_quads + q.degenerate_quads
         };
         if left(&from_raw) < left(s) {
@@ -357,7 +424,7 @@ pub fn untangle_level(
     }
     let scale = mean_edge(&before, nx, ny).max(f64::MIN_POSITIVE);
     info.moved = s.iter().zip(&before).filter(|(a, b)| (*a - *b).norm() > 1e-9 * scale).count();
-    let q = check(s, nx, ny, p, None, false);
+    let q = check(s, nx, ny, p, None, false, None);
     info.remaining = q.folded_quads.max(q.degenerate_quads);
     info
 }
@@ -856,12 +923,26 @@ fn slide_maxmin(
 }
 
 /// Quads (i, j) that are folded, degenerate, or have a corner below `min_sine`.
+///
+/// Each edge's length is taken once (a quad's corners ask for each of its edges twice, and
+/// each inner edge borders two quads); |b − a| = |a − b| exactly, so the checks are
+/// [`quad_invalid`]'s bit for bit.
 fn invalid_quads(s: &[Point2], nx: usize, ny: usize, p: &FoldParams) -> Vec<(usize, usize)> {
     let sign = orientation(s, nx, ny);
+    let (mut h, mut v) = (vec![0.0; nx * ny], vec![0.0; nx * ny]);
+    for n in 0..nx * ny {
+        if n % nx + 1 < nx {
+            h[n] = (s[n + 1] - s[n]).norm();
+        }
+        if n + nx < nx * ny {
+            v[n] = (s[n + nx] - s[n]).norm();
+        }
+    }
     let mut out = Vec::new();
     for j in 0..ny - 1 {
         for i in 0..nx - 1 {
-            if quad_invalid(s, nx, ny, p, sign, i, j) {
+            let n = j * nx + i;
+            if quad_invalid_with(s, nx, ny, p, sign, i, j, [h[n], v[n + 1], h[n + nx], v[n]]) {
                 out.push((i, j));
             }
         }
@@ -881,10 +962,29 @@ fn quad_invalid(
     j: usize,
 ) -> bool {
     let q = quad(s, nx, i, j);
+    let edge =
+        [(q[1] - q[0]).norm(), (q[2] - q[1]).norm(), (q[3] - q[2]).norm(), (q[0] - q[3]).norm()];
+    quad_invalid_with(s, nx, ny, p, sign, i, j, edge)
+}
+
+/// [`quad_invalid`] with the lengths of the quad's edges given (edge c from corner c to
+/// corner c + 1).
+#[inline(always)]
+fn quad_invalid_with(
+    s: &[Point2],
+    nx: usize,
+    ny: usize,
+    p: &FoldParams,
+    sign: f64,
+    i: usize,
+    j: usize,
+    edge: [f64; 4],
+) -> bool {
+    let q = quad(s, nx, i, j);
     let ids = [(i, j), (i + 1, j), (i + 1, j + 1), (i, j + 1)];
     (0..4).any(|c| {
         let (a, b) = (q[(c + 3) % 4] - q[c], q[(c + 1) % 4] - q[c]);
-        let l = a.norm() * b.norm();
+        let l = edge[(c + 3) % 4] * edge[c];
         // The angle at a grid corner is the ring's (its two edges run along the
         // ring) and no move of other nodes changes it: only its validity counts.
         let (ci, cj) = ids[c];
@@ -905,39 +1005,145 @@ const SOR_OMEGA: f64 = 1.8;
 ///
 /// The sweep is the lexicographic one (node index j·nx + i ascending: the left and lower
 /// neighbours already moved in this sweep, the right and upper ones not yet), computed in
-/// wavefront order ([`wavefront`]): the same numbers, faster.
+/// wavefront order ([`wavefront`]) on the grid stored diagonal by diagonal ([`Diagonals`]):
+/// the same numbers, faster.
 fn relax_region(s: &mut [Point2], nx: usize, ny: usize, region: &[bool], sweeps: usize) {
     let tol = 1e-9 * mean_edge(s, nx, ny);
-    let nodes = wavefront(nx, ny, |n| region[n]);
+    // A sweep ends the relaxation where the square root of its largest squared step is at
+    // most tol (`f64::max`: NaN steps are passed over): where no squared step is above
+    // `limit`, the largest double whose square root is at most tol (square roots are
+    // correctly rounded, hence monotone). A NaN tol ends nothing.
+    let limit = (tol >= 0.0).then(|| {
+        let mut t = tol * tol;
+        while t > 0.0 && t.sqrt() > tol {
+            t = f64::from_bits(t.to_bits() - 1);
+        }
+        while t < f64::INFINITY && f64::from_bits(t.to_bits() + 1).sqrt() <= tol {
+            t = f64::from_bits(t.to_bits() + 1);
+        }
+        t
+    });
+    let mut grid = Diagonals::new(s, nx, ny, region);
     for _ in 0..sweeps {
-        // The longest step, compared squared (no square root per node), as the maximum of
-        // four running maxima (the maximum does not depend on the order it is taken in; four
-        // keep the comparisons off the critical path).
-        let mut m = [0.0f64; 4];
-        let mut quads = nodes.chunks_exact(4);
-        for q in &mut quads {
-            m[0] = m[0].max(sor_step(s, nx, q[0]));
-            m[1] = m[1].max(sor_step(s, nx, q[1]));
-            m[2] = m[2].max(sor_step(s, nx, q[2]));
-            m[3] = m[3].max(sor_step(s, nx, q[3]));
-        }
-        for &n in quads.remainder() {
-            m[0] = m[0].max(sor_step(s, nx, n));
-        }
-        let moved2 = m.iter().fold(0.0f64, |a, &b| a.max(b));
-        if moved2.sqrt() <= tol {
+        let moved = grid.sweep(limit.unwrap_or(f64::INFINITY));
+        if !moved && limit.is_some() {
             break;
+        }
+    }
+    grid.write_back(s);
+}
+
+/// A grid's coordinates for the relaxation, stored by anti-diagonal d = i + j (node (i, j) at
+/// `d·nx + i`), x and y apart, with the runs of region nodes of each diagonal.
+///
+/// The wavefront order ([`wavefront`]) updates one diagonal after the other, and node (i, j)
+/// of diagonal d reads its left and lower neighbours at positions i − 1 and i of diagonal
+/// d − 1, its right and upper ones at i + 1 and i of diagonal d + 1: in this layout a run of
+/// consecutive nodes on a diagonal reads four runs of consecutive values, and the processor
+/// updates two nodes with one instruction. Every node gets the same operations as in the
+/// indexed sweep, in the same order (mean = ((left + right) + lower) + upper, times ¼;
+/// step = ω·(mean − node)): the same numbers bit for bit.
+#[derive(Debug)]
+struct Diagonals {
+    nx: usize,
+    ny: usize,
+    x: Vec<f64>,
+    y: Vec<f64>,
+    /// (d, first i, one past the last i) of each run of interior region nodes, in wavefront
+    /// order.
+    runs: Vec<(usize, usize, usize)>,
+}
+
+impl Diagonals {
+    fn new(s: &[Point2], nx: usize, ny: usize, region: &[bool]) -> Diagonals {
+        let len = (nx + ny).saturating_sub(1) * nx;
+        let (mut x, mut y) = (vec![0.0; len], vec![0.0; len]);
+        for j in 0..ny {
+            for i in 0..nx {
+                x[(i + j) * nx + i] = s[j * nx + i].x;
+                y[(i + j) * nx + i] = s[j * nx + i].y;
+            }
+        }
+        let mut runs: Vec<(usize, usize, usize)> = Vec::new();
+        for n in wavefront(nx, ny, |n| region[n]) {
+            let (i, d) = (n % nx, n % nx + n / nx);
+            match runs.last_mut() {
+                Some(run) if run.0 == d && run.2 == i => run.2 += 1,
+                _ => runs.push((d, i, i + 1)),
+            }
+        }
+        Diagonals { nx, ny, x, y, runs }
+    }
+
+    /// One SOR sweep; whether a squared step was above `limit`.
+    fn sweep(&mut self, limit: f64) -> bool {
+        let nx = self.nx;
+        let mut moved = false;
+        for &(d, lo, hi) in &self.runs {
+            let n = hi - lo;
+            let (before, rest) = self.x.split_at_mut(d * nx);
+            let (xc, after) = rest.split_at_mut(nx);
+            let (xp, xn) = (&before[(d - 1) * nx..], &after[..nx]);
+            let (before, rest) = self.y.split_at_mut(d * nx);
+            let (yc, after) = rest.split_at_mut(nx);
+            let (yp, yn) = (&before[(d - 1) * nx..], &after[..nx]);
+            // Left (i − 1) and lower (i) neighbours on diagonal d − 1, right (i + 1) and
+            // upper (i) ones on d + 1.
+            moved |= sor_run(
+                &mut xc[lo..hi],
+                &xp[lo - 1..lo - 1 + n],
+                &xn[lo + 1..lo + 1 + n],
+                &xp[lo..hi],
+                &xn[lo..hi],
+                &mut yc[lo..hi],
+                &yp[lo - 1..lo - 1 + n],
+                &yn[lo + 1..lo + 1 + n],
+                &yp[lo..hi],
+                &yn[lo..hi],
+                limit,
+            );
+        }
+        moved
+    }
+
+    fn write_back(&self, s: &mut [Point2]) {
+        let nx = self.nx;
+        for j in 0..self.ny {
+            for i in 0..nx {
+                s[j * nx + i] = Point2::new(self.x[(i + j) * nx + i], self.y[(i + j) * nx + i]);
+            }
         }
     }
 }
 
-/// One SOR update of node n towards the mean of its four neighbours; the squared step.
-#[inline(always)]
-fn sor_step(s: &mut [Point2], nx: usize, n: usize) -> f64 {
-    let m = (s[n - 1].coords + s[n + 1].coords + s[n - nx].coords + s[n + nx].coords) * 0.25;
-    let step = (m - s[n].coords) * SOR_OMEGA;
-    s[n] += step;
-    step.norm_squared()
+/// SOR updates of a run of nodes (x in `xc`, y in `yc`) from their left, right, lower and
+/// upper neighbours; whether a squared step was above `limit`.
+#[inline(never)]
+fn sor_run(
+    xc: &mut [f64],
+    xl: &[f64],
+    xr: &[f64],
+    xd: &[f64],
+    xu: &[f64],
+    yc: &mut [f64],
+    yl: &[f64],
+    yr: &[f64],
+    yd: &[f64],
+    yu: &[f64],
+    limit: f64,
+) -> bool {
+    let n = xc.len();
+    let (xl, xr, xd, xu) = (&xl[..n], &xr[..n], &xd[..n], &xu[..n]);
+    let (yc, yl, yr, yd, yu) = (&mut yc[..n], &yl[..n], &yr[..n], &yd[..n], &yu[..n]);
+    let mut moved = false;
+    for k in 0..n {
+        let sx = ((((xl[k] + xr[k]) + xd[k]) + xu[k]) * 0.25 - xc[k]) * SOR_OMEGA;
+        let sy = ((((yl[k] + yr[k]) + yd[k]) + yu[k]) * 0.25 - yc[k]) * SOR_OMEGA;
+        xc[k] += sx;
+        yc[k] += sy;
+        moved |= sx * sx + sy * sy > limit;
+    }
+    moved
 }
 
 /// The interior nodes n = j·nx + i of an nx × ny grid with `keep(n)`, ordered by
