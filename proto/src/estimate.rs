@@ -123,6 +123,13 @@ pub fn with_surface(spec: &JobSpec, triangles: usize) -> Estimate {
         Some(f) => fiber_job(spec, f),
     };
     e.memory_bytes = e.memory_bytes.saturating_add(surface);
+    if let Some(sp) = &spec.spline {
+        // The fit runs before the mesh, on rank 0, and its data is freed before meshing: its
+        // time adds, its memory counts only where it exceeds the job's.
+        let fit = spline(sp.rings, sp.points);
+        e.seconds += fit.seconds;
+        e.memory_bytes = e.memory_bytes.max(fit.memory_bytes.saturating_add(surface));
+    }
     e
 }
 
@@ -347,6 +354,19 @@ mod tests {
         // Seed Table 1.2 / reference §1.5: 72 + N²·1481·24 bytes.
         assert_eq!(points_per_fiber([72.0, 220.0], 0.1), 1481);
         assert_eq!(fiber_file_bytes(17, 1481), 72 + 289 * 1481 * 24);
+    }
+
+    /// A job meshing a spline fit takes the fit's time too (a 1000 × 1000 fit: minutes).
+    #[test]
+    fn a_spline_fit_adds_its_time() {
+        let plain = with_surface(&fibers(33), 3840);
+        let mut spec = fibers(33);
+        spec.spline =
+            Some(crate::spec::SplineSpec { rings: 1000, points: 1000, ..Default::default() });
+        let fitted = with_surface(&spec, 3840);
+        let fit = spline(1000, 1000);
+        assert!((fitted.seconds - plain.seconds - fit.seconds).abs() < 1e-9);
+        assert!(fitted.memory_bytes >= plain.memory_bytes && fit.seconds > 60.0);
     }
 
     #[test]

@@ -410,8 +410,8 @@ struct MeshArgs {
     timestamp: Option<i64>,
     /// Mesh a periodic B-spline fit of the surface instead of the surface itself, with
     /// RINGS×POINTS data points (e.g. 20x12; the seed's fit is 12x9), fitted over the z-range
-    /// extended by 2 units at each end — as the original's pipeline does before its parallel
-    /// runs (process_meshes_biceps.sh step 6). Smooth cross-sections give more even fibers;
+    /// extended by 2 units at each end (so the z-range must end 2 units inside the surface) — as
+    /// the original's pipeline does before its parallel runs (process_meshes_biceps.sh step 6). Smooth cross-sections give more even fibers;
     /// the fit deviates from the surface (its report says by how much: `spline` command).
     #[arg(long, value_parser = parse_spline)]
     spline: Option<(usize, usize)>,
