@@ -581,16 +581,7 @@ fn greedy_untangle(s: &mut [Point2], nx: usize, ny: usize, p: &FoldParams) {
         if bad.is_empty() {
             return;
         }
-        let mut nodes = Vec::new();
-        for &(qi, qj) in &bad {
-            for j in qj.saturating_sub(1)..(qj + 3).min(ny) {
-                for i in qi.saturating_sub(1)..(qi + 3).min(nx) {
-                    if i > 0 && j > 0 && i + 1 < nx && j + 1 < ny && !nodes.contains(&(i, j)) {
-                        nodes.push((i, j));
-                    }
-                }
-            }
-        }
+        let nodes = nodes_near(&bad, nx, ny, |i, j| i > 0 && j > 0 && i + 1 < nx && j + 1 < ny);
         for &(i, j) in &nodes {
             let n = j * nx + i;
             let old = s[n];
@@ -665,21 +656,11 @@ fn local_untangle(s: &mut [Point2], nx: usize, ny: usize, ring: Option<&Ring>, p
                 return;
             }
         }
-        let mut nodes = Vec::new();
-        let mut seen = vec![false; nx * ny];
-        for &(qi, qj) in &bad {
-            for j in qj.saturating_sub(1)..(qj + 3).min(ny) {
-                for i in qi.saturating_sub(1)..(qi + 3).min(nx) {
-                    let n = j * nx + i;
-                    let corner = (i == 0 || i == nx - 1) && (j == 0 || j == ny - 1);
-                    let boundary = i == 0 || j == 0 || i == nx - 1 || j == ny - 1;
-                    if !seen[n] && !corner && (!boundary || ring.is_some()) {
-                        seen[n] = true;
-                        nodes.push((i, j));
-                    }
-                }
-            }
-        }
+        let nodes = nodes_near(&bad, nx, ny, |i, j| {
+            let corner = (i == 0 || i == nx - 1) && (j == 0 || j == ny - 1);
+            let boundary = i == 0 || j == 0 || i == nx - 1 || j == ny - 1;
+            !corner && (!boundary || ring.is_some())
+        });
         let mut moved = false;
         for &(i, j) in &nodes {
             let n = j * nx + i;
@@ -920,6 +901,29 @@ fn slide_maxmin(
             Some(a) if a.0 >= c.0 => Some(a),
             _ => Some(c),
         })
+}
+
+/// The nodes (i, j) with `keep(i, j)` of the quads `bad` and of their neighbouring quads, each
+/// once, in the order the quads and their rows are visited.
+fn nodes_near(
+    bad: &[(usize, usize)],
+    nx: usize,
+    ny: usize,
+    keep: impl Fn(usize, usize) -> bool,
+) -> Vec<(usize, usize)> {
+    let mut nodes = Vec::new();
+    let mut seen = vec![false; nx * ny];
+    for &(qi, qj) in bad {
+        for j in qj.saturating_sub(1)..(qj + 3).min(ny) {
+            for i in qi.saturating_sub(1)..(qi + 3).min(nx) {
+                if !seen[j * nx + i] && keep(i, j) {
+                    seen[j * nx + i] = true;
+                    nodes.push((i, j));
+                }
+            }
+        }
+    }
+    nodes
 }
 
 /// Quads (i, j) that are folded, degenerate, or have a corner below `min_sine`.
