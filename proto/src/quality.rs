@@ -171,6 +171,22 @@ pub struct FiberReport {
     /// Parallel algorithm: one entry per recursion level.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub levels: Vec<ParallelLevelReport>,
+    /// Parallel algorithm: what evening out the fiber spacing did (absent when switched off).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub even_spacing: Option<EvenSpacingReport>,
+}
+
+/// The parallel algorithm's even spacing of the interior fibers in `quality.json`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct EvenSpacingReport {
+    /// Interior fibers re-chosen, and the largest offset of one in grid spacings (< 0.5).
+    pub moved_fibers: usize,
+    pub largest_offset: f64,
+    /// The objective (length variance of the inner grid + weighted angle variances) over
+    /// the sampled heights, before and after.
+    pub objective_before: f64,
+    pub objective_after: f64,
+    pub seconds: f64,
 }
 
 /// One level of the parallel algorithm in `quality.json`.

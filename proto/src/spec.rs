@@ -369,6 +369,10 @@ pub struct FiberSpec {
     pub element_length: f64,
     /// Apply the original's corner stretch (reference §2.11) to the written fibers.
     pub corner_stretch: bool,
+    /// Parallel algorithm: re-choose the interior fibers inside the traced flow for even
+    /// spacing over the whole length (the same bilinear offsets at every height, `fibers::even`;
+    /// default true). False writes the traced fibers as the seed's algorithm leaves them.
+    pub even_spacing: bool,
     /// Serial (Alg. 2) or the parallel recursive algorithm (Alg. 3).
     pub algorithm: FiberAlgorithm,
     /// ℓ_max of the parallel algorithm (the original's `maxLevel`): the job needs 8^ℓ ranks.
@@ -400,6 +404,7 @@ impl Default for FiberSpec {
             element: ElementOrder::Q1,
             element_length: 0.1,
             corner_stretch: false,
+            even_spacing: true,
             algorithm: FiberAlgorithm::Serial,
             level: 1,
             elements_x: 4,

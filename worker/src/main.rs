@@ -122,6 +122,11 @@ enum Command {
         /// Apply the original's corner stretch to the fibers.
         #[arg(long)]
         corner_stretch: bool,
+        /// Parallel: write the traced fibers as they are, without re-choosing the interior ones
+        /// for even spacing over the whole length (the default evens them out: biceps, ℓ = 1,
+        /// 15 × 15 length / angle variance 0.0137 / 0.110 → 0.0072 / 0.086)
+        #[arg(long)]
+        no_even: bool,
         /// Do not untangle and smooth the slices of the 3D mesh.
         #[arg(long)]
         no_improve: bool,
@@ -645,6 +650,7 @@ fn run(cli: &Cli) -> Result<()> {
             element,
             element_length,
             corner_stretch,
+            no_even,
             no_improve,
             triangulation,
             domain,
@@ -670,6 +676,7 @@ fn run(cli: &Cli) -> Result<()> {
                 element: *element,
                 element_length: *element_length,
                 corner_stretch: *corner_stretch,
+                even_spacing: !*no_even,
                 algorithm: *algorithm,
                 level: *level,
                 elements_x: *elements_x,

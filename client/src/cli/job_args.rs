@@ -117,6 +117,9 @@ pub struct JobArgs {
     /// Apply the original's corner stretch to the fibers.
     #[arg(long, help_heading = "Fibers")]
     pub corner_stretch: bool,
+    /// Parallel: write the traced fibers without evening out their spacing.
+    #[arg(long, help_heading = "Fibers")]
+    pub no_even: bool,
 
     // ---- output ----
     /// Unix time written into the .bin headers (default: fixed by the server at submission).
@@ -175,6 +178,7 @@ impl JobArgs {
             set(&mut f.element, self.element);
             set(&mut f.element_length, self.element_length);
             f.corner_stretch |= self.corner_stretch;
+            f.even_spacing &= !self.no_even;
         }
         if self.timestamp.is_some() {
             spec.output.timestamp = self.timestamp;
@@ -199,6 +203,7 @@ impl JobArgs {
             || self.element.is_some()
             || self.element_length.is_some()
             || self.corner_stretch
+            || self.no_even
     }
 }
 

@@ -17,6 +17,7 @@
 //! * [`file_names`] — the original's names for the files with and without the boundary layer
 //!   (ref §1.4, without its filename bug).
 
+pub mod even;
 pub mod fold;
 
 use crate::geom::{Point2, Point3, Vector2, Vector3};

@@ -15,7 +15,7 @@ use crate::job::JobError;
 use crate::output;
 use crate::progress::{Progress, Stage};
 use myomesh_proto::fibers::{FiberFile, FiberHeader};
-use myomesh_proto::quality::{FiberReport, ParallelLevelReport};
+use myomesh_proto::quality::{EvenSpacingReport, FiberReport, ParallelLevelReport};
 use std::os::unix::fs::FileExt;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -255,14 +255,32 @@ fn finish_files(
         // Like the original, the stretch runs on rank 0 on the whole written grid.
         fibers::corner_stretch(&mut full, &fibers::StretchParams::default());
     }
-    let moved = untangle(ctx, &mut full)?;
+    let mut moved = untangle(ctx, &mut full)?;
+    let even = ctx.spec.even_spacing.then(|| {
+        let t = Instant::now();
+        let r = fibers::even::even_out(&mut full, &fibers::even::EvenParams::default());
+        (r, t)
+    });
+    if even.as_ref().is_some_and(|(r, _)| r.moved > 0) {
+        // The offsets keep every quad valid at the sampled heights; the untangling checks
+        // (and, rarely, mends) all the others.
+        moved += untangle(ctx, &mut full)?;
+    }
+    let even = even.map(|(r, t)| EvenSpacingReport {
+        moved_fibers: r.moved,
+        largest_offset: r.largest_offset,
+        objective_before: r.before,
+        objective_after: r.after,
+        seconds: t.elapsed().as_secs_f64(),
+    });
     if moved > 0 {
         finish.warnings.push(format!(
             "{moved} fiber points were moved into the cross-section or to untangle folded or \
              degenerate cross-section quads"
         ));
     }
-    if ctx.spec.corner_stretch || moved > 0 {
+    let changed = even.as_ref().is_some_and(|e| e.moved_fibers > 0);
+    if ctx.spec.corner_stretch || moved > 0 || changed {
         inner = full.without_boundary();
         output::write_fibers_bin(&finals[0], &full, ts)
             .map_err(|e| format!("write {}: {e}", finals[0].display()))?;
@@ -293,6 +311,9 @@ fn finish_files(
         stage_seconds.extend(r.stage_seconds.iter().cloned());
     }
     stage_seconds.push(("write".to_string(), t_write));
+    if let Some(e) = &even {
+        stage_seconds.push(("even spacing".to_string(), e.seconds));
+    }
     let min_sj = finish.reports.iter().map(|r| r.min_scaled_jacobian).fold(f64::INFINITY, f64::min);
     let sum = |f: &dyn Fn(&LevelReport) -> f64| finish.reports.iter().map(f).sum::<f64>() as usize;
     let mut report = FiberReport {
@@ -338,6 +359,7 @@ fn finish_files(
                 peak_rss_mib_total: r.peak_rss_mib.map(|m| m[1]),
             })
             .collect(),
+        even_spacing: even,
     };
     report.stage_seconds.push(("report".to_string(), t.elapsed().as_secs_f64()));
     let _ = n;
