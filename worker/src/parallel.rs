@@ -129,11 +129,16 @@ impl<'a> Context<'a> {
         Ok(pts)
     }
 
-    /// The injected failure for (rank, level, stage), if the test hook asks for one.
+    /// The injected failure for (rank, level, stage), if the test hook asks for one
+    /// (`MYOMESH_INJECT_FAILURE=rank:level:stage`; `…:stage:panic` panics instead, as a bug
+    /// would).
     pub fn injected(&self, rank: usize, level: usize, stage: &str) -> Result<(), String> {
         match &self.inject {
             Some((r, l, s)) if *r == rank && *l == level && s == stage => {
                 Err(format!("injected failure (MYOMESH_INJECT_FAILURE={r}:{l}:{s})"))
+            }
+            Some((r, l, s)) if *r == rank && *l == level && *s == format!("{stage}:panic") => {
+                panic!("injected panic (MYOMESH_INJECT_FAILURE={r}:{l}:{s})")
             }
             _ => Ok(()),
         }
@@ -179,6 +184,20 @@ impl Counts {
         self.unrepaired += o.unrepaired;
         self.global_searches += o.global_searches;
     }
+}
+
+/// A rank's local work (no messages inside) with a panic turned into its error, so a bug on
+/// one rank ends the job on every rank at the next [`checkpoint`] instead of leaving the others
+/// waiting for it. (The panic hook has printed the panic as an internal error already.)
+pub(crate) fn guarded<T>(work: impl FnOnce() -> Result<T, String>) -> Result<T, String> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(work)).unwrap_or_else(|payload| {
+        let what = payload
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| payload.downcast_ref::<&str>().copied())
+            .unwrap_or("a panic");
+        Err(format!("internal error (a bug in myomesh-worker; please report it): {what}"))
+    })
 }
 
 /// The steps' collective error handling: every rank of `comm` calls this at the same point;
@@ -261,7 +280,7 @@ pub fn run(
     if rank == 0 {
         progress.report(Stage::Surface, 0, 1);
     }
-    let loaded = job::load_surface(spec, base).map_err(|e| e.to_string());
+    let loaded = guarded(|| job::load_surface(spec, base).map_err(|e| e.to_string()));
     let (surface, mut warnings) = checkpoint(comm, progress, None, "surface", loaded)?;
     let t_surface = start.elapsed().as_secs_f64();
     if rank == 0 {
@@ -270,7 +289,7 @@ pub fn run(
     let ctx = Context::new(&fspec, &spec.mesh, &surface);
 
     // Level 0 border on rank 0 (reference §2.3 step 2).
-    let initial = (rank == 0).then(|| level::initial_border(&ctx));
+    let initial = (rank == 0).then(|| guarded(|| level::initial_border(&ctx)));
     let local = match &initial {
         Some(Err(e)) => Err(e.clone()),
         _ => Ok(()),

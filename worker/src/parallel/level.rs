@@ -93,7 +93,7 @@ pub fn run_level(
     if root {
         progress.report(Stage::Slices, 0, comm.size());
     }
-    let meshed = refine_and_mesh(ctx, place, parent);
+    let meshed = super::guarded(|| refine_and_mesh(ctx, place, parent));
     let (border, sub) = checkpoint(comm, progress, lv, "mesh", meshed)?;
     let (q, _) = crate::quality::evaluate(&sub);
     let mut mq = [q.min_scaled_jacobian, q.inverted_elements as f64];

@@ -546,19 +546,21 @@ pub fn trace_level(
     let all_nodes: Vec<(usize, usize)> = (0..n).flat_map(|j| (0..n).map(move |i| (i, j))).collect();
     for stage in 0..stages {
         let work = if stage == my_stage {
-            trace_stage(
-                ctx,
-                place,
-                b,
-                sub,
-                local,
-                final_level,
-                &zs,
-                seed_level,
-                received.take(),
-                &mut grid,
-                &mut counts,
-            )
+            super::guarded(|| {
+                trace_stage(
+                    ctx,
+                    place,
+                    b,
+                    sub,
+                    local,
+                    final_level,
+                    &zs,
+                    seed_level,
+                    received.take(),
+                    &mut grid,
+                    &mut counts,
+                )
+            })
         } else {
             Ok(())
         };

@@ -122,7 +122,7 @@ pub fn write_all(
 
     // Every rank writes its fibers: lateral columns [x·(nf − 1), …) without the shared last
     // one (except the last rank), output points of its own slab.
-    let written = (|| -> Result<usize, String> {
+    let written = super::guarded(|| -> Result<usize, String> {
         ctx.injected(place.rank, place.level, "write")?;
         let files: Vec<std::fs::File> = temps
             .iter()
@@ -174,7 +174,7 @@ pub fn write_all(
             f.sync_data().map_err(|e| format!("sync: {e}"))?;
         }
         Ok(invalid)
-    })();
+    });
     let invalid = checkpoint(comm, progress, lv, "write", written)?;
     let mut inv = [invalid as f64];
     comm.all_reduce(&mut inv, ReduceOp::Sum);
@@ -182,17 +182,19 @@ pub fn write_all(
 
     // Rank 0: corner stretch, rename, quality, report.
     let done = if root {
-        finish_files(
-            ctx,
-            out,
-            &temps,
-            [&with_name, &without_name],
-            ts,
-            lay.n,
-            finish,
-            comm.size(),
-            t_write,
-        )
+        super::guarded(|| {
+            finish_files(
+                ctx,
+                out,
+                &temps,
+                [&with_name, &without_name],
+                ts,
+                lay.n,
+                finish,
+                comm.size(),
+                t_write,
+            )
+        })
     } else {
         Ok(Vec::new())
     };

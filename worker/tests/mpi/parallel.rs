@@ -68,7 +68,8 @@ fn json_number(text: &str, key: &str) -> f64 {
     rest[..end].trim().parse().unwrap_or_else(|_| panic!("{key}: {}", &rest[..end]))
 }
 
-/// ℓ = 1 on 8 ranks: both files complete, every fiber valid and monotone in z, the parallel
+/// ℓ = 1 on 8 ranks: both files complete, every fiber valid and monotone in z, the quality at
+/// least the original's best published runs, the parallel
 /// write byte-identical to the serial writer on the same fibers, the inner file the inner
 /// fibers of the other; the level-0 mesh and potential of rank 0 identical to a 1-rank run.
 #[test]
@@ -93,6 +94,19 @@ fn level_one_on_eight_ranks() {
     assert_eq!(json_number(&q, "valid_fibers"), 289.0, "{q}");
     assert_eq!(json_number(&q, "total_fibers"), 289.0);
     assert_eq!(json_number(&q, "ranks"), 8.0);
+    // Quality (reference §3.11b) at least the original's best runs: 17 × 17 angle variance
+    // 0.182083, 15 × 15 length / angle variance 0.008644 / 0.108902; no folded or degenerate
+    // quad in either file; the even spacing moved the interior fibers.
+    let v: serde_json::Value = serde_json::from_str(&q).expect("quality.json parses");
+    let nb = &v["no_boundary"];
+    let num = |x: &serde_json::Value| x.as_f64().unwrap_or(f64::NAN);
+    assert!(num(&v["angle_variance"]) <= 0.182083, "{q}");
+    assert!(num(&nb["length_variance"]) <= 0.008644, "{q}");
+    assert!(num(&nb["angle_variance"]) <= 0.108902, "{q}");
+    for f in [&v, nb] {
+        assert_eq!((num(&f["folded_quads"]), num(&f["degenerate_quads"])), (0.0, 0.0), "{q}");
+    }
+    assert!(num(&v["even_spacing"]["moved_fibers"]) > 0.0, "{q}");
     let with = out.join("17x17fibers.bin");
     let without = out.join("15x15fibers.no_boundary.bin");
     assert_eq!(std::fs::metadata(&with).unwrap().len(), 72 + 17 * 17 * 1481 * 24);
@@ -132,8 +146,8 @@ fn level_one_on_eight_ranks() {
     }
 }
 
-/// A failure injected on rank 3 at level 1 ends the job on every rank with rank, level and
-/// stage named, quickly and without MPI_Abort.
+/// A failure (an error, then a panic) injected on rank 3 at level 1 ends the job on every
+/// rank with rank, level and stage named, quickly and without MPI_Abort.
 #[test]
 fn failure_on_one_rank_ends_the_job_everywhere() {
     let _one_at_a_time = serial();
@@ -155,6 +169,17 @@ fn failure_on_one_rank_ends_the_job_everywhere() {
     assert!(secs < 10.0, "took {secs} s");
     // Ranks that report the error first end mpirun; each names the failing rank.
     assert!(err.matches("rank 3, level 1, stage mesh").count() >= 1, "{err}");
+
+    // A bug (a panic) on one rank ends the job the same way instead of leaving the others
+    // waiting for it.
+    let t = Instant::now();
+    let r = mpirun(8, args[0], &args[1..], &[("MYOMESH_INJECT_FAILURE", "3:1:mesh:panic")]);
+    let secs = t.elapsed().as_secs_f64();
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(!r.status.success());
+    assert!(err.contains("rank 3, level 1, stage mesh"), "{err}");
+    assert!(err.contains("internal error"), "{err}");
+    assert!(secs < 10.0, "took {secs} s");
 }
 
 /// Fewer ranks than 8^ℓ: the same clear error on every rank before any work.

@@ -13,13 +13,17 @@
 //! as the traced ones, and stay bundles of the same flow), with |a|, |b| ≤
 //! [`EvenParams::max_offset`], choosing the offsets that minimise
 //!
-//!   length variance of the inner grid + w_in · its angle variance + w_full · the full grid's
+//!   length variance of the inner grid + l_full · the full grid's
+//!   + w_inner · the inner grid's angle variance + w_full · the full grid's
 //!
-//! (the reference §3.11b measures, the quality file reports) over a sample of heights, by
+//! (the reference §3.11b measures both files' reports give) over a sample of heights, by
 //! pattern search: one node at a time, a step along ±a or ±b is kept if it lowers the
 //! objective and keeps every quad around the node at every sampled height at least as far from
-//! folding as [`EvenParams::min_sine`] (or as it was). Boundary fibers (on the surface) stay.
-//! The objective never rises; the unsampled heights are checked by the caller's untangling.
+//! folding as [`EvenParams::min_sine`] (or as it was). Surface fibers slide along their side
+//! of the grid only (a = 0 or b = 0 there; the four grid corners stay). The objective never
+//! rises; the unsampled heights are checked by the caller's untangling. An evened fiber's
+//! direction is a convex blend of its four neighbouring traced fibers' directions, at every
+//! height: it runs with the flow as they do.
 
 use super::FiberGrid;
 use crate::geom::{Point2, Point3, cross2};
@@ -34,12 +38,23 @@ pub struct EvenParams {
     /// Pattern-search sweeps over all interior nodes at most. Default 200.
     pub sweeps: usize,
     /// Weight of the inner grid's angle variance [rad²] beside its length variance.
-    /// Default 0.02 (biceps, ℓ = 1: w_inner / w_full 0.02 / 0.02 → 15 × 15 length / angle
-    /// variance 0.0071 / 0.107 and 17 × 17 angle variance 0.175; 0.02 / 0.05 → 0.0073 /
-    /// 0.088 / 0.154; 0.05 / 0.05 → 0.0083 / 0.074 / 0.153).
+    /// Default 0.02. Measured on the biceps, ℓ = 1, m = 0 (17 × 17 length / angle variance,
+    /// 15 × 15 length / angle variance; traced: 0.027 / 0.179, 0.0137 / 0.110), for
+    /// (w_inner, w_full, l_full) with sliding surface fibers: (0.02, 0.05, 0) → 0.048 / 0.133,
+    /// 0.0072 / 0.081 (the boundary layer's thickness goes uneven); (0.02, 0.05, 0.5) →
+    /// 0.019 / 0.187, 0.0076 / 0.124; (0.02, 0.05, 1) → 0.016 / 0.212, 0.0078 / 0.151;
+    /// (0.02, 0.1, 0.25) → 0.028 / 0.136, 0.0081 / 0.085; the default (0.02, 0.08, 0.2) →
+    /// 0.028 / 0.138, 0.0078 / 0.089 (the 17 × 17 length variance as traced, all else lower).
     pub w_inner: f64,
-    /// Weight of the full grid's angle variance. Default 0.05.
+    /// Weight of the full grid's angle variance. Default 0.08.
     pub w_full: f64,
+    /// Weight of the full grid's length variance beside the inner grid's. Default 0.2.
+    pub l_full: f64,
+    /// Whether surface fibers slide along the surface row or column they are on (between
+    /// their neighbours, on the chords between them: on the section polygon where both lie
+    /// on one of its edges, else inside it by the chord's sagitta). Default true (biceps,
+    /// (0.02, 0.1, 0.25): fixed 0.029 / 0.149, 0.0083 / 0.091).
+    pub slide: bool,
     /// Largest offset in index units (below 0.5: a fiber stays nearer to its own traced
     /// fiber than to any other).
     pub max_offset: f64,
@@ -58,7 +73,9 @@ impl Default for EvenParams {
             levels: 24,
             sweeps: 200,
             w_inner: 0.02,
-            w_full: 0.05,
+            w_full: 0.08,
+            l_full: 0.2,
+            slide: true,
             max_offset: 0.45,
             first_step: 0.125,
             min_step: 1.0 / 512.0,
@@ -92,38 +109,38 @@ struct Sampled {
     sign: Vec<f64>,
     /// Level k, quad qj·(n − 1) + qi: corner angles and smallest oriented corner sine.
     angles: Vec<Vec<([f64; 4], f64)>>,
-    /// Per level: Σ E and Σ E² of the inner grid's measured edges.
-    s1: Vec<f64>,
-    s2: Vec<f64>,
+    /// Per level: Σ E and Σ E² of the measured edges of the inner grid ([0]) and the full
+    /// grid ([1]).
+    s1: [Vec<f64>; 2],
+    s2: [Vec<f64>; 2],
     /// Pooled corner angles of the inner and the full grid: Σ θ, Σ θ².
     inner: [f64; 2],
     full: [f64; 2],
     n_inner: f64,
     n_full: f64,
-    n_edges: f64,
+    n_edges: [f64; 2],
 }
 
-/// The inner grid's measured edges at node (i, j) of the full n × n grid (reference §3.11b:
-/// for every inner node the x-edge to its right, the y-edge upwards only in the last column):
-/// the other end of each edge that touches (i, j).
-fn measured_edges(n: usize, i: usize, j: usize) -> Vec<(usize, usize)> {
-    let inner = |a: usize| a >= 1 && a + 2 <= n;
-    if !(inner(i) && inner(j)) {
+/// The measured edges at node (i, j) of the sub-grid lo..=hi (in both directions) of a grid
+/// (reference §3.11b: for every node the x-edge to its right, the y-edge upwards only in the
+/// last column): the other end of each edge that touches (i, j).
+fn measured_edges(lo: usize, hi: usize, i: usize, j: usize) -> Vec<(usize, usize)> {
+    let inside = |a: usize| (lo..=hi).contains(&a);
+    if !(inside(i) && inside(j)) {
         return Vec::new();
     }
-    let last = n - 2;
     let mut e = Vec::new();
-    if i > 1 {
+    if i > lo {
         e.push((i - 1, j));
     }
-    if i < last {
+    if i < hi {
         e.push((i + 1, j));
     }
-    if i == last {
-        if j > 1 {
+    if i == hi {
+        if j > lo {
             e.push((i, j - 1));
         }
-        if j < last {
+        if j < hi {
             e.push((i, j + 1));
         }
     }
@@ -136,7 +153,7 @@ fn quads_at(n: usize, i: usize, j: usize) -> impl Iterator<Item = ((usize, usize
     let w = usize::wrapping_sub;
     [((w(i, 1), w(j, 1)), 2), ((i, w(j, 1)), 3), ((w(i, 1), j), 1), ((i, j), 0)]
         .into_iter()
-        .filter(move |&((a, b), _)| a + 1 < n && b + 1 < n)
+        .filter(move |&((a, b), _)| a < n - 1 && b < n - 1)
 }
 
 fn quad_pts(s: &[Point2], n: usize, qi: usize, qj: usize) -> [Point2; 4] {
@@ -178,8 +195,8 @@ fn variance(sums: [f64; 2], count: f64) -> f64 {
 
 /// A move's change of the sums, and the new angles of the quads around the node.
 struct Delta {
-    ds1: Vec<f64>,
-    ds2: Vec<f64>,
+    ds1: [Vec<f64>; 2],
+    ds2: [Vec<f64>; 2],
     inner: [f64; 2],
     full: [f64; 2],
     /// (level, quad index, new angles and sine).
@@ -199,29 +216,33 @@ impl Sampled {
             orig,
             sign,
             angles: Vec::with_capacity(kk),
-            s1: vec![0.0; kk],
-            s2: vec![0.0; kk],
+            s1: [vec![0.0; kk], vec![0.0; kk]],
+            s2: [vec![0.0; kk], vec![0.0; kk]],
             inner: [0.0; 2],
             full: [0.0; 2],
             n_inner: 0.0,
             n_full: 0.0,
-            n_edges: 0.0,
+            n_edges: [0.0; 2],
         };
         for k in 0..kk {
             let s = &st.cur[k];
-            let mut edges = 0.0;
-            for j in 1..n - 1 {
-                for i in 1..n - 1 {
-                    // Each edge once, from its lower end.
-                    for (a, b) in measured_edges(n, i, j).into_iter().filter(|&e| e > (i, j)) {
-                        let e = (s[b * n + a] - s[j * n + i]).norm();
-                        st.s1[k] += e;
-                        st.s2[k] += e * e;
-                        edges += 1.0;
+            for (g, (lo, hi)) in [(1, n - 2), (0, n - 1)].into_iter().enumerate() {
+                let mut edges = 0.0;
+                for j in lo..=hi {
+                    for i in lo..=hi {
+                        // Each edge once, from its lower end.
+                        for (a, b) in
+                            measured_edges(lo, hi, i, j).into_iter().filter(|&e| e > (i, j))
+                        {
+                            let e = (s[b * n + a] - s[j * n + i]).norm();
+                            st.s1[g][k] += e;
+                            st.s2[g][k] += e * e;
+                            edges += 1.0;
+                        }
                     }
                 }
+                st.n_edges[g] = edges;
             }
-            st.n_edges = edges;
             let mut level = Vec::with_capacity((n - 1) * (n - 1));
             for qj in 0..n - 1 {
                 for qi in 0..n - 1 {
@@ -251,16 +272,19 @@ impl Sampled {
 
     /// The objective with the sums changed by `d` (none: as they are).
     fn objective(&self, p: &EvenParams, d: Option<&Delta>) -> f64 {
-        let kk = self.s1.len();
+        let kk = self.s1[0].len();
         let ds = |v: &[f64], k: usize| v.get(k).copied().unwrap_or(0.0);
-        let (e1, e2): (&[f64], &[f64]) = d.map_or((&[], &[]), |d| (&d.ds1, &d.ds2));
-        let lv = (0..kk)
-            .map(|k| {
-                let (a, b) = (self.s1[k] + ds(e1, k), self.s2[k] + ds(e2, k));
-                self.n_edges * b / (a * a) - 1.0
-            })
-            .sum::<f64>()
-            / kk as f64;
+        let lv = |g: usize| {
+            let (e1, e2): (&[f64], &[f64]) = d.map_or((&[], &[]), |d| (&d.ds1[g], &d.ds2[g]));
+            (0..kk)
+                .map(|k| {
+                    let (a, b) = (self.s1[g][k] + ds(e1, k), self.s2[g][k] + ds(e2, k));
+                    self.n_edges[g] * b / (a * a) - 1.0
+                })
+                .sum::<f64>()
+                / kk as f64
+        };
+        let lv = lv(0) + p.l_full * lv(1);
         let (di, df) = d.map_or(([0.0; 2], [0.0; 2]), |d| (d.inner, d.full));
         let inner = variance([self.inner[0] + di[0], self.inner[1] + di[1]], self.n_inner);
         let full = variance([self.full[0] + df[0], self.full[1] + df[1]], self.n_full);
@@ -273,26 +297,28 @@ impl Sampled {
         &self,
         p: &EvenParams,
         (i, j): (usize, usize),
-        edges: &[(usize, usize)],
+        edges: &[Vec<(usize, usize)>; 2],
         trial: &[Point2],
     ) -> Option<Delta> {
         let n = self.n;
         let kk = self.cur.len();
         let f = j * n + i;
         let mut d = Delta {
-            ds1: vec![0.0; kk],
-            ds2: vec![0.0; kk],
+            ds1: [vec![0.0; kk], vec![0.0; kk]],
+            ds2: [vec![0.0; kk], vec![0.0; kk]],
             inner: [0.0; 2],
             full: [0.0; 2],
             quads: Vec::with_capacity(4 * kk),
         };
         for k in 0..kk {
             let s = &self.cur[k];
-            for &(a, b) in edges {
-                let o = s[b * n + a];
-                let (e0, e1) = ((s[f] - o).norm(), (trial[k] - o).norm());
-                d.ds1[k] += e1 - e0;
-                d.ds2[k] += e1 * e1 - e0 * e0;
+            for g in 0..2 {
+                for &(a, b) in &edges[g] {
+                    let o = s[b * n + a];
+                    let (e0, e1) = ((s[f] - o).norm(), (trial[k] - o).norm());
+                    d.ds1[g][k] += e1 - e0;
+                    d.ds2[g][k] += e1 * e1 - e0 * e0;
+                }
             }
             for ((qi, qj), c) in quads_at(n, i, j) {
                 let qx = qj * (n - 1) + qi;
@@ -331,8 +357,10 @@ impl Sampled {
 
     fn apply(&mut self, d: Delta, f: usize, trial: &[Point2]) {
         for k in 0..self.cur.len() {
-            self.s1[k] += d.ds1[k];
-            self.s2[k] += d.ds2[k];
+            for g in 0..2 {
+                self.s1[g][k] += d.ds1[g][k];
+                self.s2[g][k] += d.ds2[g][k];
+            }
             self.cur[k][f] = trial[k];
         }
         for c in 0..2 {
@@ -371,10 +399,20 @@ pub fn even_out(grid: &mut FiberGrid, p: &EvenParams) -> EvenReport {
     // The direction that helped last, tried first.
     let mut last = vec![0usize; n * n];
     let dirs = [(0, 1.0), (0, -1.0), (1, 1.0), (1, -1.0)];
-    let nodes: Vec<(usize, usize)> =
-        (1..n - 1).flat_map(|j| (1..n - 1).map(move |i| (i, j))).collect();
-    let edges: Vec<Vec<(usize, usize)>> =
-        nodes.iter().map(|&(i, j)| measured_edges(n, i, j)).collect();
+    // Interior nodes move in both directions; with `p.slide`, surface nodes (not the four grid
+    // corners) along the surface row or column they are on.
+    let on_edge = |a: usize| a == 0 || a == n - 1;
+    let nodes: Vec<(usize, usize)> = (0..n)
+        .flat_map(|j| (0..n).map(move |i| (i, j)))
+        .filter(|&(i, j)| {
+            let b = on_edge(i) as u8 + on_edge(j) as u8;
+            b == 0 || (b == 1 && p.slide)
+        })
+        .collect();
+    let edges: Vec<[Vec<(usize, usize)>; 2]> = nodes
+        .iter()
+        .map(|&(i, j)| [measured_edges(1, n - 2, i, j), measured_edges(0, n - 1, i, j)])
+        .collect();
     let mut trial = vec![Point2::origin(); kk];
     let mut sweeps = 0;
     while sweeps < p.sweeps {
@@ -390,6 +428,9 @@ pub fn even_out(grid: &mut FiberGrid, p: &EvenParams) -> EvenReport {
             for t in 0..4 {
                 let dir = (last[f] + t) % 4;
                 let (axis, sgn) = dirs[dir];
+                if (axis == 0 && on_edge(i)) || (axis == 1 && on_edge(j)) {
+                    continue;
+                }
                 let mut o = off[f];
                 o[axis] = (o[axis] + sgn * step[f]).clamp(-p.max_offset, p.max_offset);
                 if o == off[f] {
@@ -463,8 +504,9 @@ mod tests {
         (q.length_variance, q.sections.folded_quads + q.sections.degenerate_quads)
     }
 
-    /// A grid spaced unevenly at one end gets more even without folding, its boundary fibers
-    /// and every point's z stay, and no fiber moves half a spacing or more.
+    /// A grid spaced unevenly at one end gets more even without folding, its corner fibers and
+    /// every point's z stay, surface fibers stay on their side, and no fiber moves half a
+    /// spacing or more.
     #[test]
     fn evening_out_lowers_the_length_variance_and_keeps_the_boundary() {
         let mut grid = graded(9, 1.0);
@@ -480,8 +522,14 @@ mod tests {
         for j in 0..9 {
             for i in 0..9 {
                 let (a, b) = (old.fiber(i, j), grid.fiber(i, j));
-                if i == 0 || j == 0 || i == 8 || j == 8 {
-                    assert_eq!(a, b, "boundary fiber ({i}, {j}) moved");
+                let (ei, ej) = (i == 0 || i == 8, j == 0 || j == 8);
+                if ei && ej {
+                    assert_eq!(a, b, "grid corner ({i}, {j}) moved");
+                }
+                // Surface fibers slide along their side of the square only.
+                for (pa, pb) in a.iter().zip(b) {
+                    assert!(!ei || pa.x == pb.x, "({i}, {j}) left its side");
+                    assert!(!ej || pa.y == pb.y, "({i}, {j}) left its side");
                 }
                 for (k, (pa, pb)) in a.iter().zip(b).enumerate() {
                     assert_eq!(pa.z, pb.z);
