@@ -30,6 +30,7 @@ mod checks;
 mod display;
 #[path = "cli/exit.rs"]
 mod exit;
+mod malloc;
 use display::Display;
 
 #[derive(Parser, Debug)]
@@ -564,6 +565,7 @@ impl MeshArgs {
 }
 
 fn main() -> ExitCode {
+    malloc::tune();
     use clap::{CommandFactory, FromArgMatches};
     // Numbers may be negative everywhere (`--step -1` is refused by the validator with a
     // message, not by the parser as an unknown flag).

@@ -595,9 +595,28 @@ fn solve_setup(
         level: place.level,
         e: [sub.nx - 1, sub.ny - 1, sub.nz - 1].map(|e| e * r),
     };
-    let params = solve::SolveParams { laplace: laplace_params(ctx), ..Default::default() };
+    let mut laplace = laplace_params(ctx);
+    if place.level >= 2 {
+        laplace.solver.rel_tol = DEEP_REL_TOL;
+    }
+    let params = solve::SolveParams { laplace, ..Default::default() };
     solve::setup(comm, layout, laplace::refine(sub, r), &params)
 }
+
+/// The CG tolerance ‖r‖ ≤ tol·‖b‖ of the distributed solve from ℓ = 2 on (the serial
+/// solver's 1e-10 below). The level-2 problem of the biceps has 1.69 M unknowns and its solve
+/// was two thirds of the job: warm-started at ‖r₀‖ = 8.4e-4·‖b‖, it takes 35 iterations
+/// instead of 54 (level-2 solve 21 s instead of about 33 s, job 48 s instead of about 60 s).
+/// Measured on the 31 × 31 file with `--no-even` and every level's solve at 1e-8 against
+/// 1e-10: fiber points within 0.0003 mm (median per level; 0.3 % of the 0.1 mm fiber
+/// element) below z = 190, at most 0.016 mm (the bottom end, where the streamlines have run
+/// longest); length / angle variance 0.017641 / 0.13102 against 0.017644 / 0.13094. Above
+/// z ≈ 190, next to the groove between the biceps' heads, the untangling's discrete choices
+/// (corner vertex, re-embedded region) turn such differences into different, equally valid
+/// cross-sections, and so does the even spacing's pattern search everywhere (with it:
+/// 0.01239 / 0.1267, 3 / 0 folded / degenerate quads, against 0.01256 / 0.1268, 3 / 1).
+/// Levels 0 and 1 (29 k and 219 k unknowns, ≤ 2 s) keep 1e-10.
+const DEEP_REL_TOL: f64 = 1e-8;
 
 /// Test hook (see [`dump`]): every rank's block of the distributed potential,
 /// `level{l}_rank{r}_potential.f64`.
