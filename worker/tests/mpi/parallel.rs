@@ -146,6 +146,29 @@ fn level_one_on_eight_ranks() {
     }
 }
 
+/// ℓ = 0 with m = 3 on one rank (the 9 × 9 key fibers cannot follow the groove between the
+/// biceps' heads, which the bilinear fine fibers cut across): both 33 × 33 and 31 × 31 files
+/// free of folded and degenerate quads after the untangling's last resorts.
+#[test]
+fn fine_fibers_across_the_groove_are_untangled() {
+    let _one_at_a_time = serial();
+    let stl = data("biceps_full.stl");
+    let dir = Scratch::new("l0m3");
+    let out = dir.0.join("out");
+    let mut args = fibers_args(stl.to_str().unwrap(), "0", out.to_str().unwrap());
+    let fine = args.iter().position(|a| *a == "--fine").unwrap() + 1;
+    args[fine] = "3";
+    let r = std::process::Command::new(BIN).args(&args).output().unwrap();
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let q = std::fs::read_to_string(out.join("quality.json")).expect("quality.json");
+    let v: serde_json::Value = serde_json::from_str(&q).expect("quality.json parses");
+    let num = |x: &serde_json::Value| x.as_f64().unwrap_or(f64::NAN);
+    assert_eq!(num(&v["valid_fibers"]), 1089.0, "{q}");
+    for f in [&v, &v["no_boundary"]] {
+        assert_eq!((num(&f["folded_quads"]), num(&f["degenerate_quads"])), (0.0, 0.0), "{q}");
+    }
+}
+
 /// A failure (an error, then a panic) injected on rank 3 at level 1 ends the job on every
 /// rank with rank, level and stage named, quickly and without MPI_Abort.
 #[test]

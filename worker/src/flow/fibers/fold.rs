@@ -288,6 +288,23 @@ impl<'a> Ring<'a> {
         self.cum[self.points.len()]
     }
 
+    /// Whether p lies inside the closed polygon (crossing number; points on an edge count
+    /// either way).
+    pub fn contains(&self, p: Point2) -> bool {
+        let n = self.points.len();
+        let mut inside = false;
+        for e in 0..n {
+            let (a, b) = (self.points[e], self.points[(e + 1) % n]);
+            if (a.y > p.y) != (b.y > p.y) {
+                let x = a.x + (p.y - a.y) / (b.y - a.y) * (b.x - a.x);
+                if p.x < x {
+                    inside = !inside;
+                }
+            }
+        }
+        inside
+    }
+
     /// Arc-length position of the polygon point nearest to p.
     pub fn position(&self, p: Point2) -> f64 {
         let n = self.points.len();
@@ -344,6 +361,13 @@ pub fn boundary_cycle(nx: usize, ny: usize) -> Vec<usize> {
 /// the re-embedded level and once from the level as it came; the result with fewer folded
 /// and degenerate quads is kept (measured on the biceps, ℓ = 2, 33 × 33: 844 folded /
 /// 27 degenerate quads left before, 152 / 78 with it; the 31 × 31 file 113 / 7 → 12 / 6).
+/// What is still left goes to [`relieve_boundary`] (boundary nodes and grid corners free to
+/// leave the ring inwards) and then to Winslow smoothing ([`winslow_region`]) of regions
+/// around it growing 4, 8, 16, … nodes wide, each kept only where it leaves fewer bad quads
+/// (biceps, parallel ℓ = 2 with even spacing, 33 × 33 / 31 × 31: 40 / 3 folded and 28 / 0
+/// degenerate → 0 and 0; ℓ = 0, m = 3: 327 / 126 folded, 24 / 6 degenerate → 0 and 0; the
+/// synthetic deep-groove muscle at ℓ = 1: 2 → 0; ℓ = 1 and the serial biceps jobs, which
+/// have none left before, byte-identical).
 /// Nodes outside the regions do not move, so a valid level is returned unchanged.
 pub fn untangle_level(
     s: &mut [Point2],
@@ -420,6 +444,38 @@ pub fn untangle_level(
         };
         if left(&from_raw) < left(s) {
             s.copy_from_slice(&from_raw);
+        }
+        if let Some(ring) = ring.filter(|_| left(s) > 0) {
+            let mut relieved = s.to_vec();
+            relieve_boundary(&mut relieved, nx, ny, ring, p);
+            if left(&relieved) < left(s) {
+                s.copy_from_slice(&relieved);
+            }
+        }
+        // Around a re-entrant stretch of the ring (the groove between two muscle heads) the
+        // barycentric re-embedding folds and node-wise moves stall; the elliptic (Winslow)
+        // grid does neither in the limit. Regions around what is left grow until it is gone.
+        let mut r = 4;
+        while left(s) > 0 && r <= 2 * nx.max(ny) {
+            let bad = invalid_quads(s, nx, ny, p);
+            let mut region = vec![false; nx * ny];
+            for &(qi, qj) in &bad {
+                for j in qj.saturating_sub(r - 1)..(qj + r + 1).min(ny) {
+                    for i in qi.saturating_sub(r - 1)..(qi + r + 1).min(nx) {
+                        let boundary = i == 0 || j == 0 || i == nx - 1 || j == ny - 1;
+                        region[j * nx + i] = !boundary;
+                    }
+                }
+            }
+            let mut smoothed = s.to_vec();
+            winslow_region(&mut smoothed, nx, ny, &region, WINSLOW_SWEEPS);
+            if let Some(ring) = ring {
+                relieve_boundary(&mut smoothed, nx, ny, ring, p);
+            }
+            if left(&smoothed) < left(s) {
+                s.copy_from_slice(&smoothed);
+            }
+            r *= 2;
         }
     }
     let scale = mean_edge(&before, nx, ny).max(f64::MIN_POSITIVE);
@@ -678,6 +734,59 @@ fn local_untangle(s: &mut [Point2], nx: usize, ny: usize, ring: Option<&Ring>, p
             };
             if let Some((value, at)) = best {
                 if value > now + 1e-12 {
+                    s[n] = at;
+                    moved = true;
+                }
+            }
+        }
+        if !moved {
+            return;
+        }
+    }
+}
+
+/// The last resort where sliding along the ring leaves quads folded or degenerate — a grid
+/// corner on a straight stretch of the section, whose quad is a triangle, or boundary fibers
+/// along a concave groove: the nodes of those quads and their neighbours, boundary nodes and
+/// grid corners included, move as interior nodes do in [`local_untangle`] (the nearest point
+/// where all their corners have a sine of at least [`PROJECT_BETA`], else the max-min
+/// optimum), a boundary node only to a point inside the section, so its fiber leaves the
+/// surface inwards by the least move that makes its quads convex. Measured on the biceps,
+/// ℓ = 2 (33 × 33 file): see the README's parallel table.
+fn relieve_boundary(s: &mut [Point2], nx: usize, ny: usize, ring: &Ring, p: &FoldParams) {
+    let sign = orientation(s, nx, ny);
+    let (mut fewest, mut stalled) = (usize::MAX, 0);
+    for _ in 0..LOCAL_SWEEPS {
+        let bad = invalid_quads(s, nx, ny, p);
+        if bad.is_empty() {
+            return;
+        }
+        if bad.len() < fewest {
+            (fewest, stalled) = (bad.len(), 0);
+        } else {
+            stalled += 1;
+            if stalled >= LOCAL_PATIENCE {
+                return;
+            }
+        }
+        let mut moved = false;
+        for (i, j) in nodes_near(&bad, nx, ny, |_, _| true) {
+            let n = j * nx + i;
+            let boundary = i == 0 || j == 0 || i == nx - 1 || j == ny - 1;
+            let star = Star::new(s, nx, ny, sign, i, j);
+            let now = star.worst(s, n, s[n]);
+            if now >= PROJECT_BETA {
+                continue;
+            }
+            let best = star.nearest_feasible(s, n, PROJECT_BETA).or_else(|| star.lp_optimum(s, n));
+            // At most the node's shortest edge away: a fiber keeps its place in the grid
+            // (an optimum across the section would make it jump at this height).
+            let reach = incident_edges(s, nx, ny, i, j).fold(f64::INFINITY, f64::min);
+            if let Some((value, at)) = best {
+                if value > now + 1e-12
+                    && (at - s[n]).norm() <= reach
+                    && (!boundary || ring.contains(at))
+                {
                     s[n] = at;
                     moved = true;
                 }
@@ -997,6 +1106,64 @@ fn quad_invalid_with(
             || (a.dot(&b) / l).abs() >= 1.0 - p.collinear_cos
             || sign * cross2(b, a) / l < if grid_corner { 0.0 } else { p.min_sine }
     })
+}
+
+/// The lengths of the grid edges at node (i, j) (two to four).
+fn incident_edges(
+    s: &[Point2],
+    nx: usize,
+    ny: usize,
+    i: usize,
+    j: usize,
+) -> impl Iterator<Item = f64> + '_ {
+    let n = j * nx + i;
+    [
+        (i > 0).then(|| n - 1),
+        (i + 1 < nx).then(|| n + 1),
+        (j > 0).then(|| n - nx),
+        (j + 1 < ny).then(|| n + nx),
+    ]
+    .into_iter()
+    .flatten()
+    .map(move |m| (s[m] - s[n]).norm())
+}
+
+/// Gauss–Seidel sweeps of a Winslow region smoothing at most.
+const WINSLOW_SWEEPS: usize = 3000;
+
+/// Winslow's elliptic grid generation on the nodes of `region` (the others fixed): the grid
+/// as the inverse of a harmonic map from the section onto the index square, discretised by
+/// central differences and solved by Gauss–Seidel (Thompson, Warsi & Mastin, *Numerical Grid
+/// Generation*, 1985, §6.3; Knupp & Steinberg 1993, Ch. 8): at node (i, j) with
+/// α = |x_η|², β = x_ξ·x_η, γ = |x_ξ|²,
+/// x = (α (x_E + x_W) + γ (x_N + x_S) − β/2 (x_NE − x_SE − x_NW + x_SW)) / (2 (α + γ)).
+/// Unlike the barycentric embedding, whose grid folds where the region's border is not
+/// convex, the continuous Winslow grid is a homeomorphism onto any simply connected region.
+fn winslow_region(s: &mut [Point2], nx: usize, ny: usize, region: &[bool], sweeps: usize) {
+    let tol = 1e-9 * mean_edge(s, nx, ny);
+    let nodes: Vec<usize> = (0..nx * ny).filter(|&n| region[n]).collect();
+    for _ in 0..sweeps {
+        let mut largest = 0.0f64;
+        for &n in &nodes {
+            let (i, j) = (n % nx, n / nx);
+            let at = |a: usize, b: usize| s[b * nx + a].coords;
+            let (e, w, no, so) = (at(i + 1, j), at(i - 1, j), at(i, j + 1), at(i, j - 1));
+            let (x_xi, x_eta) = ((e - w) * 0.5, (no - so) * 0.5);
+            let (alpha, beta, gamma) =
+                (x_eta.norm_squared(), x_xi.dot(&x_eta), x_xi.norm_squared());
+            let cross = at(i + 1, j + 1) - at(i + 1, j - 1) - at(i - 1, j + 1) + at(i - 1, j - 1);
+            let denom = 2.0 * (alpha + gamma);
+            if !(denom > 0.0) {
+                continue;
+            }
+            let new = (alpha * (e + w) + gamma * (no + so) - cross * (0.5 * beta)) / denom;
+            largest = largest.max((new - s[n].coords).norm());
+            s[n] = Point2::from(new);
+        }
+        if !(largest > tol) {
+            break;
+        }
+    }
 }
 
 /// Over-relaxation factor of the region relaxation: successive over-relaxation converges to
@@ -1402,6 +1569,59 @@ mod tests {
         assert_eq!(info.remaining, 0, "{info:?}");
         for &node in &cycle {
             assert!((s[node].coords.norm() - 1.0).abs() < 1e-3, "on the ring");
+        }
+    }
+
+    /// A section with a tall ridge rising into it from one side (the groove between two
+    /// muscle heads, seen from inside): the boundary fibers run over the ridge, the interior
+    /// ones on a lattice straight past it fold (8 folded, 2 inverted quads). The untangling
+    /// leaves no folded or degenerate quad and moves no fiber out of the section.
+    #[test]
+    fn a_ridge_into_the_section_is_untangled_without_leaving_it() {
+        let (n, w) = (17, 16.0);
+        let ring: Vec<Point2> = [
+            (0.0, 0.0),
+            (6.0, 0.0),
+            (7.6, 9.0),
+            (8.0, 9.5),
+            (8.4, 9.0),
+            (10.0, 0.0),
+            (w, 0.0),
+            (w, w),
+            (0.0, w),
+        ]
+        .iter()
+        .map(|&(x, y)| Point2::new(x, y))
+        .collect();
+        let r = Ring::new(&ring);
+        // Boundary nodes equidistant in arc length on each of the four sides.
+        let side = |from: f64, to: f64, t: f64| r.at(from + (to - from) * t);
+        let corners = [0.0, r.position(Point2::new(w, 0.0)), r.position(Point2::new(w, w))];
+        let corners = [corners[0], corners[1], corners[2], r.position(Point2::new(0.0, w))];
+        let mut s = vec![Point2::origin(); n * n];
+        for k in 0..n {
+            let t = k as f64 / (n - 1) as f64;
+            s[k] = side(corners[0], corners[1], t);
+            s[k * n + n - 1] = side(corners[1], corners[2], t);
+            s[(n - 1) * n + k] = side(corners[3], corners[2], t);
+            s[k * n] = side(r.perimeter(), corners[3], t);
+        }
+        // Interior nodes on the square's lattice, as if traced straight past the ridge.
+        for j in 1..n - 1 {
+            for i in 1..n - 1 {
+                let h = w / (n - 1) as f64;
+                s[j * n + i] = Point2::new(i as f64 * h, j as f64 * h);
+            }
+        }
+        let inside = |x: Point2| (r.at(r.position(x)) - x).norm() < 1e-9 || r.contains(x);
+        let was_inside: Vec<bool> = s.iter().map(|&x| inside(x)).collect();
+        let p = FoldParams::default();
+        assert!(!check_level(&s, n, n, &p, None).is_valid(), "the test grid must start folded");
+        let info = untangle_level(&mut s, n, n, Some(&r), &p);
+        let q = check_level(&s, n, n, &p, None);
+        assert!(q.is_valid(), "{q:?} {info:?}");
+        for (k, &x) in s.iter().enumerate() {
+            assert!(!was_inside[k] || inside(x), "node {k} moved out of the section to {x:?}");
         }
     }
 
