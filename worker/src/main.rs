@@ -123,9 +123,10 @@ enum Command {
         /// Apply the original's corner stretch to the fibers.
         #[arg(long)]
         corner_stretch: bool,
-        /// Parallel: write the traced fibers as they are, without re-choosing the interior ones
-        /// for even spacing over the whole length (the default evens them out: biceps, ℓ = 1,
-        /// 15 × 15 length / angle variance 0.0137 / 0.110 → 0.0072 / 0.086)
+        /// Parallel: write the traced fibers as they are, without re-choosing them for even
+        /// spacing over the whole length (the default evens them out, surface fibers sliding
+        /// along the surface, corners fixed: biceps, ℓ = 1, 15 × 15 length / angle variance
+        /// 0.0137 / 0.110 → 0.0077 / 0.089, 17 × 17 angle variance 0.179 → 0.138)
         #[arg(long)]
         no_even: bool,
         /// Do not untangle and smooth the slices of the 3D mesh.

@@ -117,7 +117,8 @@ pub struct JobArgs {
     /// Apply the original's corner stretch to the fibers.
     #[arg(long, help_heading = "Fibers")]
     pub corner_stretch: bool,
-    /// Parallel: write the traced fibers without evening out their spacing.
+    /// Parallel: write the traced fibers without evening out their spacing (see the worker's
+    /// `fibers --help`).
     #[arg(long, help_heading = "Fibers")]
     pub no_even: bool,
 
