@@ -1153,14 +1153,14 @@ fn winslow_region(s: &mut [Point2], nx: usize, ny: usize, region: &[bool], sweep
                 (x_eta.norm_squared(), x_xi.dot(&x_eta), x_xi.norm_squared());
             let cross = at(i + 1, j + 1) - at(i + 1, j - 1) - at(i - 1, j + 1) + at(i - 1, j - 1);
             let denom = 2.0 * (alpha + gamma);
-            if !(denom > 0.0) {
+            if denom.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
                 continue;
             }
             let new = (alpha * (e + w) + gamma * (no + so) - cross * (0.5 * beta)) / denom;
             largest = largest.max((new - s[n].coords).norm());
             s[n] = Point2::from(new);
         }
-        if !(largest > tol) {
+        if largest.partial_cmp(&tol) != Some(std::cmp::Ordering::Greater) {
             break;
         }
     }
