@@ -4,15 +4,20 @@
 #   deploy/quickstart.sh [OUTPUT_DIR]        (default results/demo)
 #
 # Installs what is missing (deploy/install-deps.sh), builds the server, the worker and the
-# client, generates a fusiform muscle surface, starts the embedded server with a local pool of
-# one rank on a free loopback port, submits the muscle with the `myomesh` CLI (progress shown),
-# downloads every result into OUTPUT_DIR, says where they are, and stops the server (also on
-# Ctrl-C or an error). Environment: MYOMESH_FIBERS (default 17) sets N of the N×N fibers;
+# client, generates a fusiform muscle surface, starts the embedded server with a local MPI pool
+# of 8 ranks on a free loopback port, submits the muscle with the `myomesh` CLI (progress
+# shown) for the parallel algorithm at ℓ = 1 (17 × 17 fibers on 8 ranks), downloads every
+# result into OUTPUT_DIR, says where they are, and stops the server (also on Ctrl-C or an
+# error). Environment: MYOMESH_FIBERS=N runs the serial algorithm with N×N fibers instead;
 # MYOMESH_SKIP_BUILD=1 uses the binaries already in target/release.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=${1:-results/demo}
-fibers=${MYOMESH_FIBERS:-17}
+if [ -n "${MYOMESH_FIBERS:-}" ]; then
+  ranks=1 job=(--fibers "$MYOMESH_FIBERS")
+else
+  ranks=8 job=(--fibers 17 --algorithm parallel --level 1)
+fi
 
 if [ "${MYOMESH_SKIP_BUILD:-0}" != 1 ]; then
   deploy/install-deps.sh
@@ -44,7 +49,7 @@ mkdir -p "$out"
 echo "generated a fusiform muscle surface: $out/muscle.stl" >&2
 
 # Port 0: the kernel picks a free port; the server prints the address it listens on.
-"$bin/myomesh-server" --listen 127.0.0.1:0 --data "$work/data" --local-pool 1 \
+"$bin/myomesh-server" --listen 127.0.0.1:0 --data "$work/data" --local-pool "$ranks" \
   >"$work/server.out" 2>"$work/server.log" &
 server_pid=$!
 url=
@@ -62,15 +67,15 @@ fi
 if command -v curl >/dev/null; then
   for _ in $(seq 100); do curl -fsS "$url/healthz" >/dev/null 2>&1 && break; sleep 0.1; done
 fi
-echo "server on $url (data in $work/data, local pool of 1 rank)" >&2
+echo "server on $url (data in $work/data, local MPI pool of $ranks rank(s))" >&2
 
 status=0
 "$bin/myomesh" --server "$url" --token-file "$work/data/admin.token" \
-  submit "$out/muscle.stl" --improve --fibers "$fibers" --wait --out "$out" || status=$?
+  submit "$out/muscle.stl" --improve "${job[@]}" --wait --out "$out" || status=$?
 if [ "$status" -ne 0 ]; then
   echo "the job did not succeed (exit $status); the server's log:" >&2
   tail -n 40 "$work/server.log" >&2
   exit "$status"
 fi
 stop_server
-echo "done: the fibers, the mesh and quality.json are in $out (open the .vts/.vtp files in ParaView)"
+echo "done: the results are in $out (quality.json has the quality report; open the .vtp/.vts files in ParaView)"

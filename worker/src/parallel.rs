@@ -302,6 +302,9 @@ pub fn run(
     // This rank's potential of the previous level, the warm start of the next.
     let mut field = None;
     for l in 0..=fspec.level {
+        if rank == 0 {
+            progress.level(l, fspec.level + 1);
+        }
         let active = comm.first(8usize.pow(l as u32));
         let mut children = None;
         if let (Some(sub), Some(b)) = (active.as_deref(), border.as_ref()) {

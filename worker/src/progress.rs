@@ -36,6 +36,10 @@ impl Stage {
 pub trait Progress {
     fn report(&self, stage: Stage, done: usize, total: usize);
 
+    /// The parallel algorithm enters level `level` of `levels` (ℓ_max + 1); the reports
+    /// that follow belong to it (the pool tags its events with it; a terminal shows it).
+    fn level(&self, _level: usize, _levels: usize) {}
+
     /// Something the user should know that is not an error (repaired streamlines, clamped
     /// points); the pool relays it as a `warning` event.
     fn warn(&self, _message: &str) {}

@@ -24,8 +24,20 @@ struct State {
     /// (Reports that print nothing do not count: on a log, a stage reporting every slice
     /// would otherwise keep the heartbeat quiet while nothing appears.)
     printed: Instant,
-    /// The stage whose completion line was printed (non-terminal output).
-    finished: Option<Stage>,
+    /// The stage (and parallel level) whose completion line was printed (non-terminal output).
+    finished: Option<(Stage, Option<usize>)>,
+    /// The parallel algorithm's current level, shown before the stage.
+    level: Option<usize>,
+}
+
+impl State {
+    /// The stage's name as shown: `ℓ1 trace` inside a level of the parallel algorithm.
+    fn name(&self, stage: Stage) -> String {
+        match self.level {
+            Some(l) => format!("ℓ{l} {}", stage.name()),
+            None => stage.name().to_string(),
+        }
+    }
 }
 
 /// The binary's [`Progress`].
@@ -42,7 +54,12 @@ pub struct Display {
 impl Display {
     pub fn new(quiet: bool) -> Display {
         let start = Instant::now();
-        let state = Arc::new(Mutex::new(State { stage: None, printed: start, finished: None }));
+        let state = Arc::new(Mutex::new(State {
+            stage: None,
+            printed: start,
+            finished: None,
+            level: None,
+        }));
         let stop = Arc::new(AtomicBool::new(false));
         let tty = std::io::stderr().is_terminal();
         let ticker =
@@ -78,9 +95,9 @@ fn heartbeat(state: &Mutex<State>, stop: &AtomicBool, start: Instant, tty: bool)
         let what = match s.stage {
             None => "working…".to_string(),
             Some((stage, done, total)) if done >= total => {
-                format!("working… (after {} {done}/{total})", stage.name())
+                format!("working… (after {} {done}/{total})", s.name(stage))
             }
-            Some((stage, done, total)) => format!("{:>8} working… {done}/{total}", stage.name()),
+            Some((stage, done, total)) => format!("{:>8} working… {done}/{total}", s.name(stage)),
         };
         let mut err = std::io::stderr().lock();
         let _ = if tty {
@@ -102,6 +119,12 @@ impl Drop for Display {
 }
 
 impl Progress for Display {
+    fn level(&self, level: usize, _levels: usize) {
+        if let Ok(mut s) = self.state.lock() {
+            s.level = Some(level);
+        }
+    }
+
     fn report(&self, stage: Stage, done: usize, total: usize) {
         if self.quiet {
             return;
@@ -114,17 +137,17 @@ impl Progress for Display {
             let width = 30;
             let filled = (done * width).checked_div(total).unwrap_or(width);
             let bar: String = (0..width).map(|k| if k < filled { '#' } else { '.' }).collect();
-            let _ = write!(err, "\r{:>8} [{bar}] {done}/{total}  {t:6.2} s", stage.name());
+            let _ = write!(err, "\r{:>8} [{bar}] {done}/{total}  {t:6.2} s", s.name(stage));
             if done == total {
                 let _ = writeln!(err);
             }
-        } else if done == total && s.finished != Some(stage) {
-            let _ = writeln!(err, "{:>8} done ({done}) at {t:.3} s", stage.name());
-            s.finished = Some(stage);
+        } else if done == total && s.finished != Some((stage, s.level)) {
+            let _ = writeln!(err, "{:>8} done ({done}) at {t:.3} s", s.name(stage));
+            s.finished = Some((stage, s.level));
         } else if done < total && s.printed.elapsed() >= HEARTBEAT {
             // One line per second at most: a log stays readable, and a stage that reports
             // often is never silent for longer than that.
-            let _ = writeln!(err, "{:>8} {done}/{total} at {t:.1} s", stage.name());
+            let _ = writeln!(err, "{:>8} {done}/{total} at {t:.1} s", s.name(stage));
         } else {
             return;
         }

@@ -45,9 +45,11 @@ pub struct Batch {
 #[derive(Debug)]
 struct BatchState {
     pending: Vec<EventKind>,
-    stage: Option<(Stage, Instant)>,
+    stage: Option<(Stage, Option<usize>, Instant)>,
     percent: f64,
     weights: &'static [(Stage, f64)],
+    /// The parallel algorithm's current level and number of levels.
+    level: Option<(usize, usize)>,
 }
 
 /// Share of a mesh job's time per stage, percent (measured on the biceps, 43 slices, 11×11).
@@ -84,6 +86,7 @@ impl Batch {
                 stage: None,
                 percent: 0.0,
                 weights: if fibers { FIBER_WEIGHTS } else { MESH_WEIGHTS },
+                level: None,
             }),
         }
     }
@@ -98,16 +101,17 @@ impl Batch {
     /// replace earlier ones that were not sent yet).
     pub fn report(&self, stage: Stage, done: usize, total: usize) {
         let mut s = self.lock();
-        if s.stage.map(|(st, _)| st) != Some(stage) {
+        let level = s.level.map(|(l, _)| l);
+        if s.stage.map(|(st, l, _)| (st, l)) != Some((stage, level)) {
             s.end_stage();
-            s.stage = Some((stage, Instant::now()));
-            s.pending.push(EventKind::StageStart { stage: stage.name().into(), level: None });
+            s.stage = Some((stage, level, Instant::now()));
+            s.pending.push(EventKind::StageStart { stage: stage.name().into(), level });
         }
         let percent = s.percent_at(stage, done, total);
         s.percent = s.percent.max(percent);
         let event = EventKind::Progress {
             stage: stage.name().into(),
-            level: None,
+            level,
             done: done as u64,
             total: total as u64,
             percent: s.percent,
@@ -120,6 +124,12 @@ impl Batch {
 
     pub fn warn(&self, message: &str) {
         self.lock().pending.push(EventKind::Warning { message: message.into() });
+    }
+
+    /// The parallel algorithm's level `level` of `levels` begins: later events carry it, and
+    /// the percentage gives level ℓ a share ∝ 8^ℓ (its ranks' work).
+    pub fn level(&self, level: usize, levels: usize) {
+        self.lock().level = Some((level, levels.max(level + 1)));
     }
 
     /// The job is over: close the last stage.
@@ -147,10 +157,10 @@ impl Batch {
 
 impl BatchState {
     fn end_stage(&mut self) {
-        if let Some((stage, start)) = self.stage.take() {
+        if let Some((stage, level, start)) = self.stage.take() {
             self.pending.push(EventKind::StageEnd {
                 stage: stage.name().into(),
-                level: None,
+                level,
                 seconds: start.elapsed().as_secs_f64(),
             });
         }
@@ -165,7 +175,15 @@ impl BatchState {
         };
         let before: f64 = self.weights[..k].iter().map(|w| w.1).sum();
         let frac = if total == 0 { 1.0 } else { (done as f64 / total as f64).clamp(0.0, 1.0) };
-        (100.0 * (before + self.weights[k].1 * frac) / sum).min(99.0)
+        let within = (before + self.weights[k].1 * frac) / sum;
+        let Some((level, levels)) = self.level else {
+            return (100.0 * within).min(99.0);
+        };
+        // Level ℓ runs on 8^ℓ ranks with the same work each: its share of the job ∝ 8^ℓ.
+        let share = |l: usize| 8f64.powi(l as i32);
+        let all: f64 = (0..levels).map(share).sum();
+        let done_levels: f64 = (0..level).map(share).sum();
+        (100.0 * (done_levels + share(level) * within) / all).min(99.0)
     }
 }
 
@@ -183,6 +201,9 @@ impl Progress for PoolProgress {
     }
     fn warn(&self, message: &str) {
         self.batch.warn(message);
+    }
+    fn level(&self, level: usize, levels: usize) {
+        self.batch.level(level, levels);
     }
     fn cancelled(&self) -> bool {
         self.flags.cancelled()
@@ -327,6 +348,40 @@ mod tests {
             last = p;
         }
         assert_eq!(last, 99.0);
+    }
+
+    /// The parallel algorithm's levels tag the events, every level starts its stages anew,
+    /// and level ℓ takes a share ∝ 8^ℓ of the percentage (ℓ_max = 1: level 0 ends at 1/9).
+    #[test]
+    fn parallel_levels_tag_the_events_and_share_the_percentage() {
+        let b = Batch::new(true);
+        b.report(Stage::Surface, 1, 1);
+        b.take();
+        let mut seen = Vec::new();
+        for level in 0..2 {
+            b.level(level, 2);
+            for stage in [Stage::Slices, Stage::Laplace, Stage::Trace] {
+                b.report(stage, 0, 1);
+                b.report(stage, 1, 1);
+            }
+            for e in b.take() {
+                match e {
+                    EventKind::StageStart { level: l, .. } => assert_eq!(l, Some(level)),
+                    EventKind::Progress { level: l, percent, .. } => {
+                        if l.is_some() {
+                            assert_eq!(l, Some(level));
+                        }
+                        seen.push(percent);
+                    }
+                    _ => {}
+                }
+            }
+        }
+        assert!(seen.windows(2).all(|w| w[1] >= w[0]), "{seen:?}");
+        // Level 0's trace ends at 86 % (the fiber weights up to it) of its 1/9 share.
+        let end0 = 100.0 * 0.86 / 9.0;
+        assert!(seen.iter().any(|&p| (p - end0).abs() < 1e-9), "{seen:?}");
+        assert!(*seen.last().unwrap() > 80.0 && *seen.last().unwrap() <= 99.0, "{seen:?}");
     }
 
     #[test]
