@@ -166,6 +166,11 @@ pub fn run_level(
     let total = Counts::from_vec(&total);
     let mut warnings = Vec::new();
     let repaired: f64 = total.repaired.iter().sum();
+    if root {
+        // The level's streamlines over all its ranks: valid (as traced or repaired) of traced.
+        let valid = (total.reached + repaired).min(total.traced);
+        progress.report(Stage::Trace, valid as usize, total.traced as usize);
+    }
     if root && repaired > 0.0 {
         let msg = format!(
             "level {}: {} of {} streamlines invalid; repaired {} from neighbours (#1), {} corners \

@@ -566,7 +566,9 @@ pub fn trace_level(
         };
         checkpoint(comm, progress, lv, "trace", work)?;
         if comm.rank() == 0 {
-            progress.report(Stage::Trace, stage + 1, stages);
+            // One unit more than the pipeline's stages: the level's count of valid
+            // streamlines of all traced closes the stage (`level::run_level`).
+            progress.report(Stage::Trace, stage + 1, stages + 1);
         }
         let lateral = if stage == my_stage {
             exchange_faces(comm, place, &mut grid).map(|r| counts.repaired[0] += r as f64)
