@@ -228,6 +228,42 @@ pub(crate) fn checkpoint<T>(
     }
 }
 
+/// The end of level `l` on all ranks of `comm`: the level's own ranks bring its outcome
+/// (`failed`: the error they agreed on), the idle ones nothing. Every rank returns the same
+/// `Err` if the level failed — each failing rank's own failure, so the job's error still names
+/// the rank, level and stage where it happened — or if rank 0 saw a cancellation.
+fn level_end(
+    comm: &dyn Comm,
+    progress: &dyn Progress,
+    l: usize,
+    failed: Option<JobError>,
+) -> Result<(), JobError> {
+    let me = comm.rank();
+    let mine = match failed {
+        None => return checkpoint(comm, progress, Some(l), "level end", Ok(())),
+        // The level's ranks share one list; each brings its own entry (the others were fine
+        // and only learnt of it).
+        Some(JobError::Ranks(job::RankErrors(list))) => {
+            match list.into_iter().find(|f| f.rank == me) {
+                Some(f) => Err(f.encode()),
+                None => Ok(()),
+            }
+        }
+        Some(other) => Err(RankFailure {
+            rank: me,
+            level: Some(l),
+            stage: "level".into(),
+            user: other.is_user_error(),
+            message: other.to_string(),
+        }
+        .encode()),
+    };
+    match comm::agree(comm, mine) {
+        Ok(()) => checkpoint(comm, progress, Some(l), "level end", Ok(())),
+        Err(errors) => Err(job::rank_errors(errors)),
+    }
+}
+
 /// Per-level wall times and counters, gathered on rank 0 for the report.
 #[derive(Debug, Clone, Default)]
 pub struct LevelReport {
@@ -299,6 +335,7 @@ pub fn run(
 
     let mut reports = Vec::new();
     let mut finals = None;
+    let mut failed = None;
     // This rank's potential of the previous level, the warm start of the next.
     let mut field = None;
     for l in 0..=fspec.level {
@@ -311,28 +348,27 @@ pub fn run(
             let place = Place::new(l, sub.rank());
             let final_level = l == fspec.level;
             let parent_field = field.take();
-            let outcome = level::run_level(
-                &ctx,
-                sub,
-                progress,
-                place,
-                b,
-                parent_field.as_ref(),
-                final_level,
-            )?;
+            let outcome =
+                level::run_level(&ctx, sub, progress, place, b, parent_field.as_ref(), final_level);
             drop(parent_field);
-            field = outcome.field;
-            reports.push(outcome.report);
-            warnings.extend(outcome.warnings);
-            if final_level {
-                finals = Some((place, outcome.grid, outcome.border));
-            } else {
-                children = Some(outcome.children);
+            match outcome {
+                Ok(outcome) => {
+                    field = outcome.field;
+                    reports.push(outcome.report);
+                    warnings.extend(outcome.warnings);
+                    if final_level {
+                        finals = Some((place, outcome.grid, outcome.border));
+                    } else {
+                        children = Some(outcome.children);
+                    }
+                }
+                Err(e) => failed = Some(e),
             }
         }
         drop(active);
-        // All ranks agree before the children's borders move (idle ranks wait here).
-        checkpoint(comm, progress, Some(l), "level end", Ok(()))?;
+        // All ranks agree before the children's borders move (idle ranks wait here): a level
+        // that failed on its ranks (which agreed among themselves) ends the job on all.
+        level_end(comm, progress, l, failed.take())?;
         if l < fspec.level {
             let received = level::send_children(comm, l, children);
             border = checkpoint(comm, progress, Some(l + 1), "receive borders", received)?;

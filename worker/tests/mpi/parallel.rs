@@ -169,8 +169,9 @@ fn fine_fibers_across_the_groove_are_untangled() {
     }
 }
 
-/// A failure (an error, then a panic) injected on rank 3 at level 1 ends the job on every
-/// rank with rank, level and stage named, quickly and without MPI_Abort.
+/// A failure (an error, then a panic) injected on rank 3 at level 1, and one on rank 0 at
+/// level 0 (where the other ranks are idle), ends the job on every rank with rank, level and
+/// stage named, quickly and without MPI_Abort.
 #[test]
 fn failure_on_one_rank_ends_the_job_everywhere() {
     let _one_at_a_time = serial();
@@ -202,6 +203,16 @@ fn failure_on_one_rank_ends_the_job_everywhere() {
     assert!(!r.status.success());
     assert!(err.contains("rank 3, level 1, stage mesh"), "{err}");
     assert!(err.contains("internal error"), "{err}");
+    assert!(secs < 10.0, "took {secs} s");
+
+    // Level 0 runs on rank 0 alone while the other seven wait for its children's borders: its
+    // failure ends the job on all of them too (it used to leave them waiting forever).
+    let t = Instant::now();
+    let r = mpirun(8, args[0], &args[1..], &[("MYOMESH_INJECT_FAILURE", "0:0:mesh")]);
+    let secs = t.elapsed().as_secs_f64();
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(!r.status.success());
+    assert!(err.contains("rank 0, level 0, stage mesh"), "{err}");
     assert!(secs < 10.0, "took {secs} s");
 }
 
