@@ -434,11 +434,17 @@ fn untangle_in_z(
     result.map_err(|bad| {
         let (bi, bj, bk) = bad[0];
         let folded = |k: usize| improve::count_invalid(&mesh.slice(k), n);
+        let z = |k: usize| mesh.node(0, 0, k).z;
         format!(
             "{} inverted elements remain after the hexahedron repair, first ({bi}, {bj}, {bk}) \
-             between slices {bk} and {} (folded quads: {} in slice {bk}, {} in slice {})",
+             between slices {bk} and {} at z = {:.1}…{:.1} (folded quads: {} in slice {bk}, {} in \
+             slice {}); the muscle may be too thin or too sharply bent there for the subdomain \
+             mesh: move the fiber z-range (--z-range of `fibers`, --fiber-z-range of `myomesh \
+             submit`) further inside the muscle",
             bad.len(),
             bk + 1,
+            z(bk),
+            z(bk + 1),
             folded(bk),
             folded(bk + 1),
             bk + 1
