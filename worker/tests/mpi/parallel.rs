@@ -122,6 +122,9 @@ fn level_one_on_eight_ranks() {
         assert!(fiber.windows(2).all(|w| w[1].z > w[0].z), "fiber {f} not monotone in z");
         assert!(fiber.iter().all(|p| p.x != 0.0 || p.y != 0.0), "fiber {f} has a zero point");
     }
+    for stride in [1, 10, 100] {
+        assert_eq!(inverted_hexes(&g, stride), 0, "sampled 3D mesh, stride {stride}");
+    }
     // Byte-identical to the serial writer.
     let serial = dir.0.join("serial.bin");
     myomesh_worker::output::write_fibers_bin(&serial, &g, 1_700_000_000).unwrap();
@@ -167,6 +170,38 @@ fn fine_fibers_across_the_groove_are_untangled() {
     for f in [&v, &v["no_boundary"]] {
         assert_eq!((num(&f["folded_quads"]), num(&f["degenerate_quads"])), (0.0, 0.0), "{q}");
     }
+    // The 3D meshes sampled from the fibers (every level, every 10th) have no inverted
+    // hexahedron: every corner's Jacobian determinant is positive.
+    let g = read_grid(&out.join("33x33fibers.bin"));
+    for stride in [1, 10] {
+        assert_eq!(inverted_hexes(&g, stride), 0, "stride {stride}");
+    }
+}
+
+/// Hexahedra (i, j, k)–(i+1, j+1, k+stride) of the structured mesh through the fibers with a
+/// non-positive Jacobian determinant at a corner.
+fn inverted_hexes(g: &FiberGrid, stride: usize) -> usize {
+    let at = |i: usize, j: usize, k: usize| g.points[(j * g.nx + i) * g.n_points + k].coords;
+    let mut bad = 0;
+    let mut k = 0;
+    while k + stride < g.n_points {
+        for j in 0..g.ny - 1 {
+            for i in 0..g.nx - 1 {
+                let inverted = (0..8).any(|c| {
+                    let (di, dj, dk) = (c & 1, (c >> 1) & 1, (c >> 2) & 1);
+                    let x = at(i + di, j + dj, k + dk * stride);
+                    let sign = |d: usize| if d == 0 { 1.0 } else { -1.0 };
+                    let ex = (at(i + 1 - di, j + dj, k + dk * stride) - x) * sign(di);
+                    let ey = (at(i + di, j + 1 - dj, k + dk * stride) - x) * sign(dj);
+                    let ez = (at(i + di, j + dj, k + (1 - dk) * stride) - x) * sign(dk);
+                    ex.cross(&ey).dot(&ez) <= 0.0
+                });
+                bad += inverted as usize;
+            }
+        }
+        k += stride;
+    }
+    bad
 }
 
 /// A failure (an error, then a panic) injected on rank 3 at level 1, and one on rank 0 at

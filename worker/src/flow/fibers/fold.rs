@@ -8,7 +8,9 @@
 //! `checks/fiber_angles.py` compute them, in the same order, so the pooled angle variance is
 //! the same number.
 //!
-//! * folded (non-convex) quad: its corner turns have both signs;
+//! * folded quad: its corner turns have both signs (non-convex), or all have the sign opposite
+//!   to the grid's orientation (inverted: convex but flipped over its neighbours, which the
+//!   original's script does not count);
 //! * degenerate quad: an edge of zero length, or a corner with |cos| ≥ 1 − `collinear_cos`
 //!   (exactly collinear edges make the original's script return NaN).
 
@@ -157,6 +159,10 @@ fn check(
         return out;
     }
     let (h, v) = edge_lengths(s, nx, ny);
+    // A quad whose corners all turn against the grid's orientation is inverted: convex, but
+    // flipped over its neighbours. It counts as folded (the original's script, which looks for
+    // corners turning both ways, misses it).
+    let sign = orientation(s, nx, ny);
     for j in 0..ny - 1 {
         for i in 0..nx - 1 {
             let q = quad(s, nx, i, j);
@@ -189,7 +195,10 @@ fn check(
                 neg |= t < 0.0;
                 pos |= t > 0.0;
             }
-            let folded = neg && pos;
+            // Turns (previous − corner) × (next − corner) are negative on a quad whose
+            // corners run counter-clockwise, as the grid's do for a positive orientation.
+            let inverted = if sign > 0.0 { pos && !neg } else { neg && !pos };
+            let folded = (neg && pos) || inverted;
             if folded {
                 out.folded_quads += 1;
             }
@@ -1570,6 +1579,21 @@ mod tests {
         for &node in &cycle {
             assert!((s[node].coords.norm() - 1.0).abs() < 1e-3, "on the ring");
         }
+    }
+
+    /// A convex quad flipped over its neighbour (all its corners turning against the grid)
+    /// counts as folded, though no corner turns the other way within it.
+    #[test]
+    fn an_inverted_quad_counts_as_folded() {
+        // Two quads side by side; the right one's far side pulled back across the shared edge.
+        let s: Vec<Point2> =
+            [(0.0, 0.0), (1.0, 0.0), (0.5, 0.0), (0.0, 1.0), (1.0, 1.0), (0.5, 1.0)]
+                .iter()
+                .map(|&(x, y)| Point2::new(x, y))
+                .collect();
+        let q = check_level(&s, 3, 2, &FoldParams::default(), None);
+        assert_eq!((q.folded_quads, q.degenerate_quads), (1, 0), "{q:?}");
+        assert!(!q.is_valid());
     }
 
     /// A section with a tall ridge rising into it from one side (the groove between two
