@@ -374,9 +374,10 @@ pub fn boundary_cycle(nx: usize, ny: usize) -> Vec<usize> {
 /// leave the ring inwards) and then to Winslow smoothing ([`winslow_region`]) of regions
 /// around it growing 4, 8, 16, … nodes wide, each kept only where it leaves fewer bad quads
 /// (biceps, parallel ℓ = 2 with even spacing, 33 × 33 / 31 × 31: 40 / 3 folded and 28 / 0
-/// degenerate → 0 and 0; ℓ = 0, m = 3: 327 / 126 folded, 24 / 6 degenerate → 0 and 0; the
-/// synthetic deep-groove muscle at ℓ = 1: 2 → 0; ℓ = 1 and the serial biceps jobs, which
-/// have none left before, byte-identical).
+/// degenerate → 0 and 0, with inverted quads counted as folded — 42 before — also 0; ℓ = 0,
+/// m = 3: 327 / 126 folded, 24 / 6 degenerate → 0 and 0; the synthetic deep-groove muscle at
+/// ℓ = 1: 2 → 0; ℓ = 1 and the serial biceps jobs, which have none left before,
+/// byte-identical).
 /// Nodes outside the regions do not move, so a valid level is returned unchanged.
 pub fn untangle_level(
     s: &mut [Point2],
