@@ -218,37 +218,27 @@ fn failure_on_one_rank_ends_the_job_everywhere() {
     let out = dir.0.join("out");
     let mut args = vec!["-x", "MYOMESH_INJECT_FAILURE", BIN];
     args.extend(fibers_args(stl.to_str().unwrap(), "1", out.to_str().unwrap()));
-    let t = Instant::now();
-    let r = mpirun(8, args[0], &args[1..], &[("MYOMESH_INJECT_FAILURE", "3:1:mesh")]);
-    let secs = t.elapsed().as_secs_f64();
-    let err = String::from_utf8_lossy(&r.stderr);
-    assert!(!r.status.success());
-    assert!(err.contains("rank 3, level 1, stage mesh"), "{err}");
-    assert!(!err.contains("MPI_Abort"), "{err}");
-    assert!(secs < 10.0, "took {secs} s");
-    // Ranks that report the error first end mpirun; each names the failing rank.
-    assert!(err.matches("rank 3, level 1, stage mesh").count() >= 1, "{err}");
-
+    // The job fails on every rank, quickly, with stderr naming where (each rank that reports
+    // first ends mpirun; each names the failing rank).
+    let failing = |inject: &str, named: &str| {
+        let t = Instant::now();
+        let r = mpirun(8, args[0], &args[1..], &[("MYOMESH_INJECT_FAILURE", inject)]);
+        let secs = t.elapsed().as_secs_f64();
+        let err = String::from_utf8_lossy(&r.stderr).into_owned();
+        assert!(!r.status.success(), "{inject}: {err}");
+        assert!(err.contains(named), "{inject}: {err}");
+        assert!(!err.contains("MPI_Abort"), "{inject}: {err}");
+        assert!(secs < 10.0, "{inject}: took {secs} s");
+        err
+    };
+    failing("3:1:mesh", "rank 3, level 1, stage mesh");
     // A bug (a panic) on one rank ends the job the same way instead of leaving the others
     // waiting for it.
-    let t = Instant::now();
-    let r = mpirun(8, args[0], &args[1..], &[("MYOMESH_INJECT_FAILURE", "3:1:mesh:panic")]);
-    let secs = t.elapsed().as_secs_f64();
-    let err = String::from_utf8_lossy(&r.stderr);
-    assert!(!r.status.success());
-    assert!(err.contains("rank 3, level 1, stage mesh"), "{err}");
+    let err = failing("3:1:mesh:panic", "rank 3, level 1, stage mesh");
     assert!(err.contains("internal error"), "{err}");
-    assert!(secs < 10.0, "took {secs} s");
-
     // Level 0 runs on rank 0 alone while the other seven wait for its children's borders: its
     // failure ends the job on all of them too (it used to leave them waiting forever).
-    let t = Instant::now();
-    let r = mpirun(8, args[0], &args[1..], &[("MYOMESH_INJECT_FAILURE", "0:0:mesh")]);
-    let secs = t.elapsed().as_secs_f64();
-    let err = String::from_utf8_lossy(&r.stderr);
-    assert!(!r.status.success());
-    assert!(err.contains("rank 0, level 0, stage mesh"), "{err}");
-    assert!(secs < 10.0, "took {secs} s");
+    failing("0:0:mesh", "rank 0, level 0, stage mesh");
 }
 
 /// Fewer ranks than 8^ℓ: the same clear error on every rank before any work.

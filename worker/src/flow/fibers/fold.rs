@@ -707,22 +707,8 @@ fn local_untangle(s: &mut [Point2], nx: usize, ny: usize, ring: Option<&Ring>, p
     for (q, &n) in cycle.iter().enumerate() {
         on_cycle[n] = q;
     }
-    let (mut fewest, mut stalled) = (usize::MAX, 0);
-    for _ in 0..LOCAL_SWEEPS {
-        let bad = invalid_quads(s, nx, ny, p);
-        if bad.is_empty() {
-            return;
-        }
-        // Sweeps that stop removing invalid quads are not worth their cost.
-        if bad.len() < fewest {
-            (fewest, stalled) = (bad.len(), 0);
-        } else {
-            stalled += 1;
-            if stalled >= LOCAL_PATIENCE {
-                return;
-            }
-        }
-        let nodes = nodes_near(&bad, nx, ny, |i, j| {
+    sweeps_while_improving(s, nx, ny, p, |s, bad| {
+        let nodes = nodes_near(bad, nx, ny, |i, j| {
             let corner = (i == 0 || i == nx - 1) && (j == 0 || j == ny - 1);
             let boundary = i == 0 || j == 0 || i == nx - 1 || j == ny - 1;
             !corner && (!boundary || ring.is_some())
@@ -749,7 +735,36 @@ fn local_untangle(s: &mut [Point2], nx: usize, ny: usize, ring: Option<&Ring>, p
                 }
             }
         }
-        if !moved {
+        moved
+    });
+}
+
+/// The sweeps of [`local_untangle`] and [`relieve_boundary`]: `sweep` gets the invalid quads
+/// and says whether it moved a node; they stop when no quad is invalid, nothing moved,
+/// [`LOCAL_SWEEPS`] ran, or [`LOCAL_PATIENCE`] sweeps went by without fewer invalid quads
+/// (sweeps that stop removing invalid quads are not worth their cost).
+fn sweeps_while_improving(
+    s: &mut [Point2],
+    nx: usize,
+    ny: usize,
+    p: &FoldParams,
+    mut sweep: impl FnMut(&mut [Point2], &[(usize, usize)]) -> bool,
+) {
+    let (mut fewest, mut stalled) = (usize::MAX, 0);
+    for _ in 0..LOCAL_SWEEPS {
+        let bad = invalid_quads(s, nx, ny, p);
+        if bad.is_empty() {
+            return;
+        }
+        if bad.len() < fewest {
+            (fewest, stalled) = (bad.len(), 0);
+        } else {
+            stalled += 1;
+            if stalled >= LOCAL_PATIENCE {
+                return;
+            }
+        }
+        if !sweep(s, &bad) {
             return;
         }
     }
@@ -765,22 +780,9 @@ fn local_untangle(s: &mut [Point2], nx: usize, ny: usize, ring: Option<&Ring>, p
 /// ℓ = 2 (33 × 33 file): see the README's parallel table.
 fn relieve_boundary(s: &mut [Point2], nx: usize, ny: usize, ring: &Ring, p: &FoldParams) {
     let sign = orientation(s, nx, ny);
-    let (mut fewest, mut stalled) = (usize::MAX, 0);
-    for _ in 0..LOCAL_SWEEPS {
-        let bad = invalid_quads(s, nx, ny, p);
-        if bad.is_empty() {
-            return;
-        }
-        if bad.len() < fewest {
-            (fewest, stalled) = (bad.len(), 0);
-        } else {
-            stalled += 1;
-            if stalled >= LOCAL_PATIENCE {
-                return;
-            }
-        }
+    sweeps_while_improving(s, nx, ny, p, |s, bad| {
         let mut moved = false;
-        for (i, j) in nodes_near(&bad, nx, ny, |_, _| true) {
+        for (i, j) in nodes_near(bad, nx, ny, |_, _| true) {
             let n = j * nx + i;
             let boundary = i == 0 || j == 0 || i == nx - 1 || j == ny - 1;
             let star = Star::new(s, nx, ny, sign, i, j);
@@ -802,10 +804,8 @@ fn relieve_boundary(s: &mut [Point2], nx: usize, ny: usize, ring: &Ring, p: &Fol
                 }
             }
         }
-        if !moved {
-            return;
-        }
-    }
+        moved
+    });
 }
 
 /// The corners of the (up to four) quads around node (i, j) whose turn depends on the node:
